@@ -1,0 +1,66 @@
+"""Small input-checking helpers shared by the configuration classes."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigurationError
+
+
+def positive(name: str, value: float, *, unit: str = "") -> float:
+    """Return ``float(value)`` or raise if it is not a finite number > 0."""
+    v = _finite(name, value)
+    if not v > 0.0:
+        raise ConfigurationError(f"{name} must be > 0{_u(unit)}, got {value!r}")
+    return v
+
+
+def nonnegative(name: str, value: float, *, unit: str = "") -> float:
+    """Return ``float(value)`` or raise if it is not a finite number >= 0."""
+    v = _finite(name, value)
+    if not v >= 0.0:
+        raise ConfigurationError(f"{name} must be >= 0{_u(unit)}, got {value!r}")
+    return v
+
+
+def finite(name: str, value: float, *, unit: str = "") -> float:
+    """Return ``float(value)`` or raise if it is not a finite real number."""
+    return _finite(name, value, unit=unit)
+
+
+def positive_int(name: str, value: int) -> int:
+    """Return ``value`` or raise if it is not an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def vector(name: str, value: Sequence[float] | NDArray[np.float64], size: int) -> NDArray[np.float64]:
+    """Return ``value`` as a finite float vector of length ``size`` or raise."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be {size} real numbers, got {value!r}") from exc
+    if arr.size != size:
+        raise ConfigurationError(f"{name} must have {size} entries, got {arr.size}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigurationError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
+def _finite(name: str, value: float, *, unit: str = "") -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a real number{_u(unit)}, got {value!r}") from exc
+    if not math.isfinite(v):
+        raise ConfigurationError(f"{name} must be finite{_u(unit)}, got {value!r}")
+    return v
+
+
+def _u(unit: str) -> str:
+    return f" (in {unit})" if unit else ""

@@ -1,0 +1,363 @@
+"""Receding-horizon MPFC controller (paper §3 and §5).
+
+:class:`MPFController` owns one transcribed :class:`~kitempfc.problem.OCP` and
+one NLP solver, built once. Each call of :meth:`MPFController.step` sets the
+NLP parameters from the measurement, warm starts from the shifted previous
+solution, solves, and returns a :class:`StepResult`.
+
+Choices documented in ``docs/ocp.md``:
+
+* **Initial virtual point.** At the first step (or after :meth:`reset`) the
+  path parameter is the minimiser of ``||e(q, tau)||_{Q_f}`` over one period,
+  i.e. a point of the paper's set ``H(q)`` (§4.1). By Lemma 2 it satisfies
+  ``e^T Q_f m = 0``, the boundary of (6e).
+* **Cold-start guess.** The virtual point is guessed to move at the *nominal
+  rate* ``u_tau = s(q) / ||(theta', phi' cos theta)||`` (the rate at which it
+  would keep pace with a kite flying on the path), the kite states are the
+  rollout of the prediction model with ``u_gamma = 0``. Starting the guess
+  from ``u_tau = 0`` lets IPOPT converge to a local optimum with the virtual
+  point stalled; the nominal-rate guess avoids that.
+* **Warm start.** The previous primal and dual solution shifted by one stage,
+  the last stage repeated (state propagated with the last input).
+* **Failures.** A solve that does not converge is reported in the
+  :class:`StepResult` (``success=False``, the solver status). The applied
+  input then comes from the last accepted plan, shifted by the number of
+  steps since it was computed (``fallback="shifted-plan"``); without one, the
+  virtual point keeps its nominal rate and ``u_gamma = 0``. Inputs are always
+  finite and inside the bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import _validate as v
+from ._casadi import SUCCESS_STATUSES, make_nlpsol
+from .errors import ConfigurationError, StateError
+from .model import KiteParameters, check_state, speed, wrap_angle
+from .paths import Path
+from .problem import NU, NX, OCP, MPFCConfig, default_solver_options
+
+__all__ = ["MPFController", "StepResult"]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outcome of one MPFC step.
+
+    Attributes
+    ----------
+    u : ndarray, shape (2,)
+        Applied input ``(u_tau [1/s], u_gamma [rad/s])``; always finite and in bounds.
+    tau : float
+        Virtual-point parameter at the start of the step.
+    error : ndarray, shape (3,)
+        Path error ``e = q - q_ref(tau)`` at the start of the step (heading wrapped).
+    x_pred : ndarray, shape (N+1, 4)
+        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate.
+    u_pred : ndarray, shape (N, 2)
+        Predicted inputs of the returned NLP iterate.
+    success : bool
+        Whether the solver reported convergence.
+    status : str
+        Solver return status (e.g. ``"Solve_Succeeded"``).
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the solver call [s].
+    cost : float
+        Objective value of the returned iterate.
+    terminal_6d : float
+        Value of the left-hand side of (6d) (``<= 0`` when satisfied).
+    terminal_6e : float
+        Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied).
+    fallback : str
+        ``""`` if the NLP solution was applied, else the fallback used.
+    """
+
+    u: NDArray[np.float64]
+    tau: float
+    error: NDArray[np.float64]
+    x_pred: NDArray[np.float64]
+    u_pred: NDArray[np.float64]
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    cost: float
+    terminal_6d: float
+    terminal_6e: float
+    fallback: str = ""
+
+
+@dataclass
+class _Plan:
+    X: NDArray[np.float64]
+    U: NDArray[np.float64]
+    lam_x: NDArray[np.float64]
+    lam_g: NDArray[np.float64]
+    age: int = 0
+
+
+class MPFController:
+    """Model predictive path-following controller of eq. (6).
+
+    Parameters
+    ----------
+    path : Path
+        Reference path; any path of the same :class:`~kitempfc.paths.PathFamily`
+        can be set later with :meth:`set_path` without rebuilding.
+    kite : KiteParameters, optional
+        Kite used by the prediction model (glide ratio, default tether length).
+    config : MPFCConfig, optional
+        Problem and solver options (default: the paper's values).
+
+    Examples
+    --------
+    >>> import kitempfc as k
+    >>> ctrl = k.MPFController(k.lemniscate())
+    >>> res = ctrl.step([0.4, 0.3, 0.0])
+    >>> res.u.shape
+    (2,)
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        kite: KiteParameters | None = None,
+        config: MPFCConfig | None = None,
+    ) -> None:
+        if not isinstance(path, Path):
+            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
+        self.kite = kite if kite is not None else KiteParameters()
+        self.config = config if config is not None else MPFCConfig()
+        if self.config.u_gamma_max > self.kite.max_turn_rate:
+            raise ConfigurationError(
+                f"config.u_gamma_max = {self.config.u_gamma_max} exceeds the kite's max_turn_rate = "
+                f"{self.kite.max_turn_rate}; it must be <= it"
+            )
+        path.check_admissibility(self.kite.__class__(
+            glide_ratio=self.kite.glide_ratio,
+            tether_length=self.kite.tether_length,
+            max_turn_rate=self.config.u_gamma_max,
+        ), path.wind)
+        self._path = path
+        self.ocp = OCP(self.config, path.family)
+        opts = default_solver_options(self.config.solver, self.config.warm_start)
+        opts.update(self.config.solver_options or {})
+        self.solver = make_nlpsol("mpfc", self.config.solver, self.ocp.nlp_dict(), opts)
+        self._Qe = np.asarray(self.config.Q_e)
+        self._tau: float | None = None
+        self._plan: _Plan | None = None
+
+    # ------------------------------------------------------------- properties
+    @property
+    def path(self) -> Path:
+        """The path currently followed."""
+        return self._path
+
+    @property
+    def tau(self) -> float | None:
+        """Current virtual-point parameter (``None`` before the first step)."""
+        return self._tau
+
+    def set_path(self, path: Path) -> None:
+        """Switch to another path of the same family (no rebuild).
+
+        The virtual point keeps its parameter ``tau`` and the warm start is
+        kept, so the switch shows up as a jump of the path error.
+        """
+        if not isinstance(path, Path) or path.family is not self._path.family:
+            raise ConfigurationError(
+                f"set_path needs a path of family {self._path.family.name!r} (built for this controller); "
+                f"got {path!r}. Build a new controller for another family."
+            )
+        self._path = path
+
+    def reset(self, tau: float | None = None) -> None:
+        """Forget the warm start; optionally set the virtual point's ``tau``."""
+        self._plan = None
+        self._tau = None if tau is None else v.finite("tau", tau)
+
+    def initial_tau(self, q: ArrayLike) -> float:
+        """The documented initial virtual point: argmin over tau of ``||e(q, tau)||_{Q_f}``."""
+        return self._path.closest_tau(q, weights=self._Qe)
+
+    # ------------------------------------------------------------------- step
+    def step(
+        self,
+        q: ArrayLike,
+        *,
+        wind: ArrayLike = (10.0, 0.0),
+        tether_length: float | None = None,
+        reel_rate: float = 0.0,
+        speed_estimate: float | None = None,
+    ) -> StepResult:
+        """Compute the input for the measured kite state ``q``.
+
+        Parameters
+        ----------
+        q : array_like, shape (3,)
+            Measured ``(theta, phi, gamma)`` [rad], inside Q (heading any finite angle).
+        wind : array_like, shape (2,)
+            Horizontal wind vector [m/s] used by the prediction.
+        tether_length : float, optional
+            Current tether length ``L`` [m] (> 0), held over the horizon.
+            Default: ``kite.tether_length``.
+        reel_rate : float
+            Current reel rate ``z`` [m/s], held over the horizon (full model only).
+        speed_estimate : float, optional
+            Speed ``s`` [rad/s] used by the sampled-speed model; by default it is
+            computed from the model at the measured state.
+
+        Returns
+        -------
+        StepResult
+        """
+        qv = check_state(q, name="measured state q")
+        qv[2] = wrap_angle(qv[2])
+        wv = v.vector("wind", wind, 2)
+        L = v.positive("tether_length", self.kite.tether_length if tether_length is None else tether_length, unit="m")
+        z = v.finite("reel_rate", reel_rate, unit="m/s")
+        E = self.kite.glide_ratio
+        if speed_estimate is None:
+            s0 = float(speed(qv, wv, E, L, z))
+        else:
+            s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
+        if self._tau is None:
+            self._tau = self.initial_tau(qv)
+        tau0 = self._tau
+        x0 = np.array([qv[0], qv[1], qv[2], tau0])
+        p = self.ocp.parameters(x0, wv, E, L, z, s0, self._path.parameter_vector)
+
+        w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
+        args: dict[str, Any] = {
+            "x0": w0,
+            "p": p,
+            "lbx": self.ocp.lbw,
+            "ubx": self.ocp.ubw,
+            "lbg": self.ocp.lbg,
+            "ubg": self.ocp.ubg,
+        }
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
+            args["lam_g0"] = lam_g0
+        t_start = time.perf_counter()
+        sol = self.solver(**args)
+        solve_time = time.perf_counter() - t_start
+        stats = self.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", -1))
+        w = np.asarray(sol["x"], dtype=float).reshape(-1)
+        X, U = self.ocp.unpack(w)
+        finite = bool(np.all(np.isfinite(w)))
+        success = bool(stats.get("success", False)) and status in SUCCESS_STATUSES and finite
+        cost = float(sol["f"]) if finite else math.nan
+        c6d, c6e = (float(c) for c in self.ocp.f_terminal(X[-1], U[-1], p)) if finite else (math.nan, math.nan)
+
+        fallback = ""
+        if success:
+            u = U[0].copy()
+            self._plan = _Plan(
+                X=X,
+                U=U,
+                lam_x=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
+                lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
+            )
+        else:
+            u, fallback = self._fallback_input(s0, tau0)
+        u = self._clip(u)
+        e0 = np.asarray(self.ocp.f_error(x0, p)[0], dtype=float).reshape(-1)
+        self._tau = tau0 + self.config.dt * float(u[0])
+        return StepResult(
+            u=u,
+            tau=tau0,
+            error=e0,
+            x_pred=X,
+            u_pred=U,
+            success=success,
+            status=status,
+            iterations=iterations,
+            solve_time=solve_time,
+            cost=cost,
+            terminal_6d=c6d,
+            terminal_6e=c6e,
+            fallback=fallback,
+        )
+
+    # --------------------------------------------------------------- internals
+    def _clip(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        cfg = self.config
+        out = np.array(u, dtype=float).reshape(NU)
+        if not np.all(np.isfinite(out)):
+            raise StateError(f"internal error: non-finite input {out} would reach the actuator")
+        out[0] = min(max(out[0], 0.0), cfg.u_tau_max)
+        out[1] = min(max(out[1], -cfg.u_gamma_max), cfg.u_gamma_max)
+        return out
+
+    def _nominal_rate(self, tau: float, s: float) -> float:
+        sample = self._path.sample(np.array([tau]))
+        m, th = sample.m[0], sample.q[0, 0]
+        rate = max(s, 0.0) / max(math.hypot(m[0], m[1] * math.cos(th)), 1e-9)
+        return min(rate, self.config.u_tau_max)
+
+    def _fallback_input(self, s0: float, tau0: float) -> tuple[NDArray[np.float64], str]:
+        plan = self._plan
+        if plan is not None and plan.age + 1 < plan.U.shape[0]:
+            plan.age += 1
+            return plan.U[plan.age].copy(), "shifted-plan"
+        return np.array([self._nominal_rate(tau0, s0), 0.0]), "nominal-rate"
+
+    def _initial_guess(
+        self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        N = self.config.horizon
+        plan = self._plan
+        if self.config.warm_start and plan is not None:
+            shift = plan.age + 1
+            idx_x = np.minimum(np.arange(N + 1) + shift, N)
+            idx_u = np.minimum(np.arange(N) + shift, N - 1)
+            X = plan.X[idx_x].copy()
+            U = plan.U[idx_u].copy()
+            for k in range(N + 1 - shift, N + 1):  # propagate the repeated tail
+                if k >= 1:
+                    X[k] = np.asarray(self.ocp.f_discrete(X[k - 1], U[min(k - 1, N - 1)], p)).reshape(-1)
+            # keep the heading guess on the same branch as the measurement
+            X[:, 2] -= 2 * np.pi * np.round((X[0, 2] - x0[2]) / (2 * np.pi))
+            X[0] = x0
+            lam_x = self._shift_stagewise(plan.lam_x, shift)
+            lam_g = self._shift_constraints(plan.lam_g, shift)
+            return self.ocp.pack(X, U), lam_x, lam_g
+        # cold start: nominal-rate virtual point, straight-flight rollout
+        u_tau = self._nominal_rate(x0[3], s0)
+        U = np.tile(np.array([u_tau, 0.0]), (N, 1))
+        X = np.empty((N + 1, NX))
+        X[0] = x0
+        for k in range(N):
+            X[k + 1] = np.asarray(self.ocp.f_discrete(X[k], U[k], p)).reshape(-1)
+        X[:, 0] = np.clip(X[:, 0], 0.0, self.ocp.ubw[self.ocp.x_index[-1, 0]])
+        lim = self.ocp.ubw[self.ocp.x_index[-1, 1]]
+        X[:, 1] = np.clip(X[:, 1], -lim, lim)
+        return self.ocp.pack(X, U), None, None
+
+    def _shift_stagewise(self, lam_x: NDArray[np.float64], shift: int) -> NDArray[np.float64]:
+        N = self.config.horizon
+        X, U = self.ocp.unpack(lam_x)
+        X = X[np.minimum(np.arange(N + 1) + shift, N)]
+        U = U[np.minimum(np.arange(N) + shift, N - 1)]
+        X[0] = 0.0  # x_0 has no bounds
+        return self.ocp.pack(X, U)
+
+    def _shift_constraints(self, lam_g: NDArray[np.float64], shift: int) -> NDArray[np.float64]:
+        N = self.config.horizon
+        blocks = lam_g[: NX * (N + 1)].reshape(N + 1, NX)
+        blocks = blocks[np.minimum(np.arange(N + 1) + shift, N)]
+        return np.concatenate([blocks.reshape(-1), lam_g[NX * (N + 1) :]])
+
+

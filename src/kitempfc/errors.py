@@ -1,0 +1,50 @@
+"""One error hierarchy for kitempfc.
+
+Every error raised on purpose by the library derives from :class:`KiteMPFCError`.
+Input-validation errors also derive from :class:`ValueError` so that generic
+``except ValueError`` handlers keep working.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "KiteMPFCError",
+    "ConfigurationError",
+    "StateError",
+    "PathAssumptionError",
+    "SolverError",
+]
+
+
+class KiteMPFCError(Exception):
+    """Base class of all errors raised by kitempfc."""
+
+
+class ConfigurationError(KiteMPFCError, ValueError):
+    """A configuration value breaks a rule (wrong sign, wrong shape, unknown name)."""
+
+
+class StateError(KiteMPFCError, ValueError):
+    """A measured or initial state is not finite or lies outside the state space Q."""
+
+
+class PathAssumptionError(ConfigurationError):
+    """A reference path violates one of the paper's Assumptions 1-4.
+
+    Attributes
+    ----------
+    assumption : int
+        Number of the violated assumption (2: regular, 3: inside Q,
+        4: input admissibility).
+    tau : float
+        Path parameter at which the violation was found.
+    """
+
+    def __init__(self, message: str, *, assumption: int, tau: float) -> None:
+        super().__init__(message)
+        self.assumption = assumption
+        self.tau = tau
+
+
+class SolverError(KiteMPFCError, RuntimeError):
+    """The optimisation back end could not be built or returned no usable iterate."""
