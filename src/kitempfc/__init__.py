@@ -1,36 +1,36 @@
 """kitempfc: model predictive path-following control of kites for airborne wind energy."""
 
+from .controller import MPFController, StepResult
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
 from .model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
 from .paths import Path, PathFamily, circle, lemniscate, path_error
-from .wind import ConstantWind, GustyWind
 from .problem import OCP, MPFCConfig
-from .controller import MPFController, StepResult
+from .wind import ConstantWind, GustyWind
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "OCP",
     "ConfigurationError",
+    "ConstantWind",
+    "GustyWind",
     "KiteMPFCError",
+    "KiteParameters",
+    "MPFCConfig",
+    "MPFController",
+    "Path",
     "PathAssumptionError",
+    "PathFamily",
     "SolverError",
     "StateError",
-    "KiteParameters",
+    "StepResult",
+    "__version__",
     "check_state",
+    "circle",
     "dynamics",
+    "lemniscate",
+    "path_error",
     "speed",
     "wind_components",
     "wrap_angle",
-    "Path",
-    "PathFamily",
-    "circle",
-    "lemniscate",
-    "path_error",
-    "ConstantWind",
-    "GustyWind",
-    "OCP",
-    "MPFCConfig",
-    "MPFController",
-    "StepResult",
-    "__version__",
 ]

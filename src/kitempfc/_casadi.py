@@ -9,7 +9,7 @@ import casadi as ca
 
 from .errors import ConfigurationError, SolverError
 
-__all__ = ["make_nlpsol", "SUCCESS_STATUSES"]
+__all__ = ["SUCCESS_STATUSES", "make_nlpsol"]
 
 #: Return statuses that count as a converged solve.
 SUCCESS_STATUSES = frozenset(

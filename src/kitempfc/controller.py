@@ -32,19 +32,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
-from ._casadi import SUCCESS_STATUSES, make_nlpsol
+from .backends import make_backend
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, speed, wrap_angle
 from .paths import Path
-from .problem import NU, NX, OCP, MPFCConfig, default_solver_options
+from .problem import NU, NX, OCP, MPFCConfig
 
-__all__ = ["MPFController", "StepResult"]
+__all__ = ["FallbackPolicy", "MPFController", "StepResult"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,23 @@ class StepResult:
     fallback: str = ""
 
 
+class FallbackPolicy(Protocol):
+    """An explicit control law used when the NLP fails (e.g. the vector field of §4)."""
+
+    def __call__(
+        self,
+        q: NDArray[np.float64],
+        tau: float,
+        *,
+        path: Path,
+        wind: NDArray[np.float64],
+        tether_length: float,
+        reel_rate: float,
+    ) -> ArrayLike:
+        """Return ``(u_tau, u_gamma)`` for the measured state and virtual point."""
+        ...
+
+
 @dataclass
 class _Plan:
     X: NDArray[np.float64]
@@ -132,6 +149,8 @@ class MPFController:
         path: Path,
         kite: KiteParameters | None = None,
         config: MPFCConfig | None = None,
+        *,
+        fallback: FallbackPolicy | None = None,
     ) -> None:
         if not isinstance(path, Path):
             raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
@@ -142,16 +161,15 @@ class MPFController:
                 f"config.u_gamma_max = {self.config.u_gamma_max} exceeds the kite's max_turn_rate = "
                 f"{self.kite.max_turn_rate}; it must be <= it"
             )
-        path.check_admissibility(self.kite.__class__(
+        path.check_admissibility(KiteParameters(
             glide_ratio=self.kite.glide_ratio,
             tether_length=self.kite.tether_length,
             max_turn_rate=self.config.u_gamma_max,
         ), path.wind)
         self._path = path
         self.ocp = OCP(self.config, path.family)
-        opts = default_solver_options(self.config.solver, self.config.warm_start)
-        opts.update(self.config.solver_options or {})
-        self.solver = make_nlpsol("mpfc", self.config.solver, self.ocp.nlp_dict(), opts)
+        self.backend = make_backend(self.ocp)
+        self.fallback_policy = fallback
         self._Qe = np.asarray(self.config.Q_e)
         self._tau: float | None = None
         self._plan: _Plan | None = None
@@ -237,41 +255,22 @@ class MPFController:
         p = self.ocp.parameters(x0, wv, E, L, z, s0, self._path.parameter_vector)
 
         w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
-        args: dict[str, Any] = {
-            "x0": w0,
-            "p": p,
-            "lbx": self.ocp.lbw,
-            "ubx": self.ocp.ubw,
-            "lbg": self.ocp.lbg,
-            "ubg": self.ocp.ubg,
-        }
-        if lam_x0 is not None:
-            args["lam_x0"] = lam_x0
-            args["lam_g0"] = lam_g0
         t_start = time.perf_counter()
-        sol = self.solver(**args)
+        sol = self.backend.solve(w0, p, lam_x0, lam_g0)
         solve_time = time.perf_counter() - t_start
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        iterations = int(stats.get("iter_count", -1))
-        w = np.asarray(sol["x"], dtype=float).reshape(-1)
-        X, U = self.ocp.unpack(w)
-        finite = bool(np.all(np.isfinite(w)))
-        success = bool(stats.get("success", False)) and status in SUCCESS_STATUSES and finite
-        cost = float(sol["f"]) if finite else math.nan
-        c6d, c6e = (float(c) for c in self.ocp.f_terminal(X[-1], U[-1], p)) if finite else (math.nan, math.nan)
+        X, U = self.ocp.unpack(sol.w)
+        success = sol.success
+        if np.all(np.isfinite(sol.w)):
+            c6d, c6e = (float(c) for c in self.ocp.f_terminal(X[-1], U[-1], p))
+        else:
+            c6d, c6e = math.nan, math.nan
 
         fallback = ""
         if success:
             u = U[0].copy()
-            self._plan = _Plan(
-                X=X,
-                U=U,
-                lam_x=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
-                lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
-            )
+            self._plan = _Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g)
         else:
-            u, fallback = self._fallback_input(s0, tau0)
+            u, fallback = self._fallback_input(qv, tau0, wv, L, z, s0)
         u = self._clip(u)
         e0 = np.asarray(self.ocp.f_error(x0, p)[0], dtype=float).reshape(-1)
         self._tau = tau0 + self.config.dt * float(u[0])
@@ -282,10 +281,10 @@ class MPFController:
             x_pred=X,
             u_pred=U,
             success=success,
-            status=status,
-            iterations=iterations,
+            status=sol.status,
+            iterations=sol.iterations,
             solve_time=solve_time,
-            cost=cost,
+            cost=sol.cost,
             terminal_6d=c6d,
             terminal_6e=c6e,
             fallback=fallback,
@@ -307,7 +306,17 @@ class MPFController:
         rate = max(s, 0.0) / max(math.hypot(m[0], m[1] * math.cos(th)), 1e-9)
         return min(rate, self.config.u_tau_max)
 
-    def _fallback_input(self, s0: float, tau0: float) -> tuple[NDArray[np.float64], str]:
+    def _fallback_input(
+        self, q: NDArray[np.float64], tau0: float, wind: NDArray[np.float64], L: float, z: float, s0: float
+    ) -> tuple[NDArray[np.float64], str]:
+        if self.fallback_policy is not None:
+            u = np.asarray(
+                self.fallback_policy(q, tau0, path=self._path, wind=wind, tether_length=L, reel_rate=z),
+                dtype=float,
+            ).reshape(-1)
+            if u.size == NU and np.all(np.isfinite(u)):
+                self._plan = None  # the old plan no longer matches the applied input
+                return u, getattr(self.fallback_policy, "name", "policy")
         plan = self._plan
         if plan is not None and plan.age + 1 < plan.U.shape[0]:
             plan.age += 1

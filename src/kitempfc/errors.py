@@ -8,11 +8,11 @@ Input-validation errors also derive from :class:`ValueError` so that generic
 from __future__ import annotations
 
 __all__ = [
-    "KiteMPFCError",
     "ConfigurationError",
-    "StateError",
+    "KiteMPFCError",
     "PathAssumptionError",
     "SolverError",
+    "StateError",
 ]
 
 

@@ -51,13 +51,13 @@ from . import _validate as v
 from .errors import StateError
 
 __all__ = [
-    "KiteParameters",
-    "THETA_MAX",
     "PHI_MAX",
-    "wind_components",
-    "speed",
-    "dynamics",
+    "THETA_MAX",
+    "KiteParameters",
     "check_state",
+    "dynamics",
+    "speed",
+    "wind_components",
     "wrap_angle",
 ]
 

@@ -38,12 +38,12 @@ from .errors import ConfigurationError, PathAssumptionError
 from .model import PHI_MAX, THETA_MAX, KiteParameters, speed, wrap_angle
 
 __all__ = [
-    "PathFamily",
     "Path",
+    "PathFamily",
     "PathSample",
-    "lemniscate",
     "circle",
     "heading_error",
+    "lemniscate",
     "path_error",
 ]
 

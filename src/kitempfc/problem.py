@@ -51,7 +51,7 @@ from .errors import ConfigurationError
 from .model import PHI_MAX, THETA_MAX, dynamics, speed
 from .paths import PathFamily
 
-__all__ = ["MPFCConfig", "OCP", "ParameterLayout", "NX", "NU"]
+__all__ = ["NU", "NX", "OCP", "MPFCConfig", "ParameterLayout"]
 
 NX = 4  #: augmented state (theta, phi, gamma, tau)
 NU = 2  #: input (u_tau, u_gamma)

@@ -26,7 +26,7 @@ from .model import KiteParameters, check_state, dynamics, speed
 from .paths import Path, path_error
 from .wind import ConstantWind, WindModel
 
-__all__ = ["Plant", "Phase", "SimulationResult", "simulate"]
+__all__ = ["Phase", "Plant", "SimulationResult", "simulate"]
 
 
 class Plant:

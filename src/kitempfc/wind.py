@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from . import _validate as v
 
-__all__ = ["WindModel", "ConstantWind", "GustyWind"]
+__all__ = ["ConstantWind", "GustyWind", "WindModel"]
 
 
 @runtime_checkable
