@@ -131,7 +131,5 @@ def make_backend(ocp: OCP) -> Backend:
     try:
         factory = BACKENDS[name]
     except KeyError:
-        raise ConfigurationError(
-            f"unknown solver {name!r}; available: {', '.join(sorted(BACKENDS))}"
-        ) from None
+        raise ConfigurationError(f"unknown solver {name!r}; available: {', '.join(sorted(BACKENDS))}") from None
     return factory(ocp)

@@ -161,11 +161,14 @@ class MPFController:
                 f"config.u_gamma_max = {self.config.u_gamma_max} exceeds the kite's max_turn_rate = "
                 f"{self.kite.max_turn_rate}; it must be <= it"
             )
-        path.check_admissibility(KiteParameters(
-            glide_ratio=self.kite.glide_ratio,
-            tether_length=self.kite.tether_length,
-            max_turn_rate=self.config.u_gamma_max,
-        ), path.wind)
+        path.check_admissibility(
+            KiteParameters(
+                glide_ratio=self.kite.glide_ratio,
+                tether_length=self.kite.tether_length,
+                max_turn_rate=self.config.u_gamma_max,
+            ),
+            path.wind,
+        )
         self._path = path
         self.ocp = OCP(self.config, path.family)
         self.backend = make_backend(self.ocp)
@@ -368,5 +371,3 @@ class MPFController:
         blocks = lam_g[: NX * (N + 1)].reshape(N + 1, NX)
         blocks = blocks[np.minimum(np.arange(N + 1) + shift, N)]
         return np.concatenate([blocks.reshape(-1), lam_g[NX * (N + 1) :]])
-
-

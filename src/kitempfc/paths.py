@@ -363,7 +363,7 @@ class Path:
         self._jump_tau = np.array(locs)
         self._jump_step = np.array(steps, dtype=int)
         #: Winding number: gamma_ref(tau + period) = gamma_ref(tau) + 2*pi*winding.
-        self.winding = int(np.sum(self._jump_step)) + int(round((q[-1, 2] - q[0, 2]) / (2 * np.pi)))
+        self.winding = int(np.sum(self._jump_step)) + round((q[-1, 2] - q[0, 2]) / (2 * np.pi))
 
     def _heading_offset(self, tau: NDArray[np.float64]) -> NDArray[np.float64]:
         cycles = np.floor(tau / self.period)

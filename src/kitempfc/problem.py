@@ -139,9 +139,7 @@ class MPFCConfig:
         if not (isinstance(self.u_tau_max, (int, float)) and self.u_tau_max > 0):
             raise ConfigurationError(f"u_tau_max must be > 0 (inf allowed), got {self.u_tau_max!r}")
         if self.prediction not in ("full", "sampled-speed"):
-            raise ConfigurationError(
-                f"prediction must be 'full' or 'sampled-speed', got {self.prediction!r}"
-            )
+            raise ConfigurationError(f"prediction must be 'full' or 'sampled-speed', got {self.prediction!r}")
         if self.graph not in ("SX", "MX"):
             raise ConfigurationError(f"graph must be 'SX' or 'MX', got {self.graph!r}")
         v.positive_int("rk4_steps", self.rk4_steps)
@@ -159,11 +157,7 @@ class MPFCConfig:
 
     def replace(self, **changes: Any) -> MPFCConfig:
         """Return a copy with some fields changed (validated again)."""
-        fields = {
-            k: getattr(self, k)
-            for k in self.__dataclass_fields__
-            if not k.startswith("_")
-        }
+        fields = {k: getattr(self, k) for k in self.__dataclass_fields__ if not k.startswith("_")}
         fields.update(changes)
         return MPFCConfig(**fields)
 
@@ -241,12 +235,6 @@ class OCP:
         lay = self.layout
         p = sym("p", lay.size)
         x0_hat = p[lay.x0]
-        wind = p[lay.wind]
-        E = p[lay.glide_ratio]
-        L = p[lay.tether_length]
-        z = p[lay.reel_rate]
-        s0 = p[lay.sampled_speed]
-        pp = p[lay.path]
 
         Qd = ca.DM(cfg.Q)
         Qe = ca.DM(cfg.Q_e)

@@ -227,7 +227,7 @@ def simulate(
     dt = controller.config.dt
     cycle = float(sum(ph.duration for ph in phases))
     total = cycle if duration is None else v.positive("duration", duration, unit="s")
-    n = int(round(total / dt))
+    n = round(total / dt)
     if n < 1:
         raise ConfigurationError(f"duration {total} s is shorter than one sample dt = {dt} s")
     ends = np.cumsum([ph.duration for ph in phases])
@@ -237,10 +237,27 @@ def simulate(
         return int(min(np.searchsorted(ends, tc + 1e-9 * dt, side="right"), len(phases) - 1))
 
     controller.reset()
-    cols: dict[str, list[Any]] = {k: [] for k in (
-        "t", "q", "tau", "u", "e", "L", "z", "s", "phase", "success", "iterations",
-        "solve_time", "status", "fallback", "c6d", "c6e",
-    )}
+    cols: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t",
+            "q",
+            "tau",
+            "u",
+            "e",
+            "L",
+            "z",
+            "s",
+            "phase",
+            "success",
+            "iterations",
+            "solve_time",
+            "status",
+            "fallback",
+            "c6d",
+            "c6e",
+        )
+    }
     active = -1
     start = time.perf_counter()
     for k in range(n):
@@ -273,8 +290,7 @@ def simulate(
         q, L = plant.step(q, float(res.u[1]), wind=wv, tether_length=L, reel_rate=z, dt=dt)
         if not (np.all(np.isfinite(q)) and 0.0 <= q[0] < math.pi / 2 and abs(q[1]) < math.pi / 2 and L > 0):
             raise ConfigurationError(
-                f"the plant left the state space Q at t = {t + dt:.3f} s (q = {q}, L = {L:.3f} m); "
-                "the run is stopped"
+                f"the plant left the state space Q at t = {t + dt:.3f} s (q = {q}, L = {L:.3f} m); the run is stopped"
             )
         if progress is not None:
             progress(k + 1, n)
