@@ -1,0 +1,119 @@
+"""Figures equivalent to the paper's Figs. 2-4 (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path as FsPath
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from .metrics import DEFAULT_TOL, distance_series, position_error
+from .simulate import SimulationResult
+
+__all__ = ["plot_errors", "plot_flight", "plot_states", "save"]
+
+_PHASE_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
+
+
+def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure:
+    """Fig. 2: flight trajectory in the (phi, theta) plane with every reference path of the run."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
+    seen: set[tuple[str, tuple[float, ...]]] = set()
+    for i, ph in enumerate(result.phases):
+        key = (ph.path.name, tuple(ph.path.parameter_vector))
+        if key in seen:
+            continue
+        seen.add(key)
+        g = ph.path.grid(600).q
+        closed = np.vstack([g, g[:1]])
+        ax.plot(
+            closed[:, 1],
+            closed[:, 0],
+            "--",
+            color="0.3",
+            lw=1.2,
+            label=f"reference {ph.name} ({ph.path!r})" if i < 4 else None,
+        )
+    starts = list(result.phase_starts()) + [result.t.size]
+    labelled: set[int] = set()
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        idx = int(result.phase[a])
+        col = _PHASE_COLORS[idx % len(_PHASE_COLORS)]
+        lab = None if idx in labelled else f"flown: {result.phases[idx].name}"
+        labelled.add(idx)
+        sl = slice(a, min(b + 1, result.t.size))
+        ax.plot(result.q[sl, 1], result.q[sl, 0], color=col, lw=1.0, label=lab)
+    ax.plot(result.q[0, 1], result.q[0, 0], "ko", label="start")
+    ax.set_xlabel(r"azimuth $\varphi$ [rad]")
+    ax.set_ylabel(r"elevation $\vartheta$ [rad]")
+    ax.set_title(title or f"Closed-loop flight, {result.name} ({result.t[-1] + result.dt:.0f} s)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower center", ncol=2)
+    return fig
+
+
+def plot_states(result: SimulationResult, *, title: str | None = None) -> Figure:
+    """Fig. 3: states with their references, inputs and tether length over time."""
+    fig, axes = plt.subplots(6, 1, figsize=(8.0, 9.5), sharex=True, constrained_layout=True)
+    t = result.t
+    qref = np.empty_like(result.q)
+    starts = list(result.phase_starts()) + [t.size]
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        qref[a:b] = result.phases[int(result.phase[a])].path.reference(result.tau[a:b])
+    # heading: show the kite's heading on the branch of the reference's
+    gam = qref[:, 2] + result.e[:, 2]
+    labels = [r"$\vartheta$ [rad]", r"$\varphi$ [rad]", r"$\gamma$ [rad]"]
+    for i, ax in enumerate(axes[:3]):
+        ax.plot(t, result.q[:, i] if i < 2 else gam, color="tab:blue", lw=1.0, label="kite")
+        ax.plot(t, qref[:, i], "--", color="tab:orange", lw=1.0, label=r"$q_{ref}(\tau)$")
+        ax.set_ylabel(labels[i])
+    axes[0].legend(fontsize=7, loc="upper right", ncol=2)
+    axes[3].plot(t, result.u[:, 1], color="tab:green", lw=0.8)
+    axes[3].set_ylabel(r"$u_\gamma$ [rad/s]")
+    axes[4].plot(t, result.u[:, 0], color="tab:red", lw=0.8)
+    axes[4].set_ylabel(r"$u_\tau$ [1/s]")
+    axes[4].set_ylim(bottom=0.0, top=max(2.0, float(np.percentile(result.u[:, 0], 99)) * 1.2))
+    axes[5].plot(t, result.L, color="0.2", lw=1.0)
+    axes[5].set_ylabel("L [m]")
+    axes[5].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        for a in starts[1:-1]:
+            ax.axvline(t[a], color="0.6", lw=0.6, ls=":")
+    axes[0].set_title(title or f"States and inputs, {result.name}")
+    return fig
+
+
+def plot_errors(
+    results: Mapping[str, SimulationResult] | Sequence[SimulationResult], *, tol: float = DEFAULT_TOL
+) -> Figure:
+    """Fig. 4: path-following error of several runs on a log scale.
+
+    Solid: position error ``||(e_theta, e_phi)||``; dotted: geometric distance to the path.
+    """
+    runs = list(results.values()) if isinstance(results, Mapping) else list(results)
+    fig, ax = plt.subplots(figsize=(8.0, 4.2), constrained_layout=True)
+    for i, r in enumerate(runs):
+        col = f"C{i}"
+        ax.semilogy(r.t, np.maximum(position_error(r), 1e-8), color=col, lw=1.0, label=f"{r.name}: $\\|e_{{pos}}\\|$")
+        ax.semilogy(r.t, np.maximum(distance_series(r), 1e-8), ":", color=col, lw=0.8, label=f"{r.name}: distance")
+    ax.axhline(tol, color="k", lw=0.6, ls="--", label=f"{tol} rad")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("error [rad]")
+    ax.set_title("Path-following errors")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def save(fig: Figure, path: str | FsPath, *, dpi: int = 130) -> None:
+    """Write ``fig`` to ``path`` and close it."""
+    fig.savefig(str(path), dpi=dpi)
+    plt.close(fig)

@@ -1,0 +1,191 @@
+"""The paper's simulation scenarios (§5), named, seeded and reproducible.
+
+All four start from the same off-path initial state :data:`INITIAL_STATE`
+and use the project's default kite (E = 5, L = 100 m) in a constant 10 m/s
+wind along x (the paper gives no values; see ``docs/conventions.md``).
+
+============== ==================================================================
+name           what
+============== ==================================================================
+nominal        full speed model in the prediction, no plant-model mismatch, 30 s
+sampled-speed  (2a) speed sampled at the horizon start and held, 30 s
+pumping-cycle  (2b) two cycles of reel-out (40 s, z = +0.5 m/s, h = pi/6) and
+               reel-in (20 s, z = -1 m/s, h = pi/4), a = 0.2; tether length
+               and speed sampled at the horizon start and held; 120 s
+no-terminal    (3) terminal constraints (6d), (6e) off, terminal penalty kept, 30 s
+============== ==================================================================
+
+The reel-in phase is half as long as the reel-out phase so that the tether
+returns to its initial length (100 m -> 120 m -> 100 m) every cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _validate as v
+from .controller import MPFController
+from .errors import ConfigurationError
+from .model import KiteParameters
+from .paths import lemniscate
+from .problem import MPFCConfig
+from .simulate import Phase, SimulationResult, simulate
+from .wind import ConstantWind, WindModel
+
+__all__ = ["INITIAL_STATE", "SCENARIOS", "Scenario", "get_scenario", "run_scenario", "scenario_names"]
+
+#: Initial kite state ``(theta, phi, gamma)`` of every scenario: 0.25 rad above
+#: the crossing of the lemniscate, heading east (off the path in position and heading).
+INITIAL_STATE: tuple[float, float, float] = (0.8, 0.0, 1.5)
+
+REEL_OUT_H = math.pi / 6
+REEL_IN_H = math.pi / 4
+SIZE_A = 0.2
+REEL_OUT_RATE = 0.5
+REEL_IN_RATE = -1.0
+REEL_OUT_TIME = 40.0
+REEL_IN_TIME = 20.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named, reproducible closed-loop experiment.
+
+    Attributes
+    ----------
+    name : str
+    description : str
+    config : MPFCConfig
+        Controller options.
+    phases : tuple of Phase
+        Path / reel schedule (repeated if ``duration`` is longer).
+    duration : float
+        Default simulated time [s].
+    q0 : tuple
+        Initial state ``(theta, phi, gamma)``.
+    seed : int
+        Seed of every random element (wind turbulence when used).
+    kite : KiteParameters
+    wind : WindModel
+    paper : str
+        Where the scenario appears in the paper.
+    """
+
+    name: str
+    description: str
+    config: MPFCConfig
+    phases: tuple[Phase, ...]
+    duration: float
+    q0: tuple[float, float, float] = INITIAL_STATE
+    seed: int = 0
+    kite: KiteParameters = field(default_factory=KiteParameters)
+    wind: WindModel = field(default_factory=ConstantWind)
+    paper: str = ""
+
+    def run(
+        self,
+        *,
+        duration: float | None = None,
+        config: MPFCConfig | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> SimulationResult:
+        """Simulate the scenario; ``config`` replaces the scenario's controller options."""
+        cfg = config if config is not None else self.config
+        dur = self.duration if duration is None else v.positive("duration", duration, unit="s")
+        controller = MPFController(self.phases[0].path, self.kite, cfg)
+        return simulate(
+            controller,
+            np.asarray(self.q0),
+            self.phases,
+            wind=self.wind,
+            tether_length=self.kite.tether_length,
+            duration=dur,
+            name=self.name,
+            meta={
+                "scenario": self.name,
+                "seed": self.seed,
+                "q0": list(self.q0),
+                "config": repr(cfg),
+                "paper": self.paper,
+            },
+            progress=progress,
+        )
+
+
+def _build() -> dict[str, Scenario]:
+    out_path = lemniscate(REEL_OUT_H, SIZE_A)
+    in_path = lemniscate(REEL_IN_H, SIZE_A)
+    nominal_phase = (Phase("nominal", out_path, 30.0, 0.0),)
+    pumping = (
+        Phase("reel-out", out_path, REEL_OUT_TIME, REEL_OUT_RATE),
+        Phase("reel-in", in_path, REEL_IN_TIME, REEL_IN_RATE),
+    )
+    base = MPFCConfig()
+    scenarios = [
+        Scenario(
+            "nominal",
+            "Lemniscate h=pi/6, a=0.2; full speed model in the prediction (no plant-model mismatch).",
+            base,
+            nominal_phase,
+            30.0,
+            paper="§5 scenario (1), Figs. 2-4 first 30 s",
+        ),
+        Scenario(
+            "sampled-speed",
+            "As nominal, but the prediction holds the speed sampled at the horizon start (2a).",
+            base.replace(prediction="sampled-speed"),
+            nominal_phase,
+            30.0,
+            paper="§5 scenario (2a), Fig. 4",
+        ),
+        Scenario(
+            "pumping-cycle",
+            "Two pumping cycles: reel-out 40 s at +0.5 m/s on h=pi/6, reel-in 20 s at -1 m/s on h=pi/4; "
+            "tether length and speed sampled at the horizon start and held (2b).",
+            base.replace(prediction="sampled-speed"),
+            pumping,
+            2 * (REEL_OUT_TIME + REEL_IN_TIME),
+            paper="§5 scenario (2b), Figs. 2-4 after 30 s",
+        ),
+        Scenario(
+            "no-terminal",
+            "As nominal, without the terminal constraints (6d), (6e); terminal penalty kept (3).",
+            base.replace(terminal_decrease=False, terminal_progress=False),
+            nominal_phase,
+            30.0,
+            paper="§5 scenario (3), Fig. 4",
+        ),
+    ]
+    return {s.name: s for s in scenarios}
+
+
+#: The registry of named scenarios.
+SCENARIOS: dict[str, Scenario] = _build()
+
+
+def scenario_names() -> tuple[str, ...]:
+    """Names of the registered scenarios, in the paper's order."""
+    return tuple(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """Look up a scenario; unknown names raise an error listing the valid ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ConfigurationError(f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}") from None
+
+
+def run_scenario(
+    name: str,
+    *,
+    duration: float | None = None,
+    config: MPFCConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulationResult:
+    """Run the named scenario (see :class:`Scenario.run`)."""
+    return get_scenario(name).run(duration=duration, config=config, progress=progress)
