@@ -5,6 +5,7 @@ from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, Solv
 from .model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
 from .paths import Path, PathFamily, circle, lemniscate, path_error
 from .problem import OCP, MPFCConfig
+from .simulate import Phase, Plant, SimulationResult, simulate
 from .wind import ConstantWind, GustyWind
 
 __version__ = "0.1.0"
@@ -21,6 +22,9 @@ __all__ = [
     "Path",
     "PathAssumptionError",
     "PathFamily",
+    "Phase",
+    "Plant",
+    "SimulationResult",
     "SolverError",
     "StateError",
     "StepResult",
@@ -30,6 +34,7 @@ __all__ = [
     "dynamics",
     "lemniscate",
     "path_error",
+    "simulate",
     "speed",
     "wind_components",
     "wrap_angle",

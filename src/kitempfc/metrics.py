@@ -18,6 +18,7 @@ Definitions (also in ``docs/metrics.md``):
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import asdict, dataclass
 
@@ -115,14 +116,14 @@ def compute_metrics(result: SimulationResult, *, tol: float = DEFAULT_TOL) -> Ru
     st = result.solve_time
     pos = position_error(result)
     full = np.linalg.norm(result.e, axis=1)
-    starts = list(result.phase_starts()) + [result.t.size]
+    starts = [*list(result.phase_starts()), result.t.size]
     dist = distance_series(result)
     conv_times: list[float] = []
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
+    for a, b in itertools.pairwise(starts):
         conv_times.append(time_to_converge(result.t[a:b], pos[a:b], tol))
     t_conv = conv_times[0]
     mask = np.zeros(result.t.size, dtype=bool)
-    for (a, b), tc in zip(zip(starts[:-1], starts[1:], strict=True), conv_times, strict=True):
+    for (a, b), tc in zip(itertools.pairwise(starts), conv_times, strict=True):
         if not math.isnan(tc):
             mask[a:b] = result.t[a:b] >= result.t[a] + tc - 1e-9
     if math.isnan(t_conv) or not np.any(mask):
@@ -158,8 +159,8 @@ def compute_metrics(result: SimulationResult, *, tol: float = DEFAULT_TOL) -> Ru
 
 def distance_series(result: SimulationResult) -> NDArray[np.float64]:
     """Geometric distance to the active path for every sample of ``result``."""
-    starts = list(result.phase_starts()) + [result.t.size]
+    starts = [*list(result.phase_starts()), result.t.size]
     dist = np.empty(result.t.size)
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
+    for a, b in itertools.pairwise(starts):
         dist[a:b] = geometric_distance(result.q[a:b], result.phases[int(result.phase[a])].path)
     return dist

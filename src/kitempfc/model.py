@@ -185,7 +185,7 @@ def check_state(q: Any, *, name: str = "state q") -> NDArray[np.float64]:
         Naming the offending entry, its value and the allowed range.
     """
     try:
-        arr = np.asarray(q, dtype=float).reshape(-1)
+        arr = np.array(q, dtype=float).reshape(-1)  # a copy: callers' arrays are never modified
     except (TypeError, ValueError) as exc:
         raise StateError(f"{name} must be three real numbers (theta, phi, gamma), got {q!r}") from exc
     if arr.size != 3:

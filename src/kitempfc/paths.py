@@ -97,6 +97,12 @@ class PathFamily:
             ) from exc
         if th.shape != (1, 1) or ph.shape != (1, 1):
             raise ConfigurationError(f"path {self.name!r}: theta and phi must be scalar expressions")
+        for label, expr in (("theta", th), ("phi", ph)):
+            if expr.is_constant() and not math.isfinite(float(ca.evalf(expr))):
+                raise ConfigurationError(
+                    f"path {self.name!r}: the {label} expression evaluates to {float(ca.evalf(expr))} for a "
+                    "symbolic tau; write it with casadi functions (ca.sin, ca.cos, ...), not math/numpy ones"
+                )
         dth = ca.jacobian(th, tau)
         dph = ca.jacobian(ph, tau)
         gamma = ca.atan2(dph * ca.cos(th), dth)

@@ -9,6 +9,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import itertools
+
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
@@ -40,9 +42,9 @@ def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure
             lw=1.2,
             label=f"reference {ph.name} ({ph.path!r})" if i < 4 else None,
         )
-    starts = list(result.phase_starts()) + [result.t.size]
+    starts = [*list(result.phase_starts()), result.t.size]
     labelled: set[int] = set()
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
+    for a, b in itertools.pairwise(starts):
         idx = int(result.phase[a])
         col = _PHASE_COLORS[idx % len(_PHASE_COLORS)]
         lab = None if idx in labelled else f"flown: {result.phases[idx].name}"
@@ -64,8 +66,8 @@ def plot_states(result: SimulationResult, *, title: str | None = None) -> Figure
     fig, axes = plt.subplots(6, 1, figsize=(8.0, 9.5), sharex=True, constrained_layout=True)
     t = result.t
     qref = np.empty_like(result.q)
-    starts = list(result.phase_starts()) + [t.size]
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
+    starts = [*list(result.phase_starts()), t.size]
+    for a, b in itertools.pairwise(starts):
         qref[a:b] = result.phases[int(result.phase[a])].path.reference(result.tau[a:b])
     # heading: show the kite's heading on the branch of the reference's
     gam = qref[:, 2] + result.e[:, 2]
