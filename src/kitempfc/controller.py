@@ -11,12 +11,16 @@ Choices documented in ``docs/ocp.md``:
   path parameter is the minimiser of ``||e(q, tau)||_{Q_f}`` over one period,
   i.e. a point of the paper's set ``H(q)`` (§4.1). By Lemma 2 it satisfies
   ``e^T Q_f m = 0``, the boundary of (6e).
-* **Cold-start guess.** The virtual point is guessed to move at the *nominal
-  rate* ``u_tau = s(q) / ||(theta', phi' cos theta)||`` (the rate at which it
-  would keep pace with a kite flying on the path), the kite states are the
-  rollout of the prediction model with ``u_gamma = 0``. Starting the guess
-  from ``u_tau = 0`` lets IPOPT converge to a local optimum with the virtual
-  point stalled; the nominal-rate guess avoids that.
+* **Cold start (multi-start).** The OCP with terminal constraints has several
+  local optima; from one and the same state IPOPT may return one with the
+  virtual point stalled (``u_tau = 0``) or not depending on the guess. At a
+  cold start (first step, after :meth:`reset`, or with ``warm_start=False``)
+  the NLP is therefore solved from each guess in ``config.cold_start`` and the
+  converged solution of least cost is kept: ``nominal-rate`` (straight-flight
+  rollout, virtual point at the rate ``s / ||(theta', phi' cos theta)||`` at
+  which it keeps pace with a kite on the path), ``zero-rate`` (the same with
+  the virtual point standing still) and ``reference`` (kite guessed on the path
+  ahead). The reported solve time and iterations are the totals.
 * **Warm start.** The previous primal and dual solution shifted by one stage,
   the last stage repeated (state propagated with the last input).
 * **Failures.** A solve that does not converge is reported in the
@@ -29,6 +33,7 @@ Choices documented in ``docs/ocp.md``:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -38,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
-from .backends import make_backend
+from .backends import BackendResult, make_backend
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, speed, wrap_angle
 from .paths import Path
@@ -257,9 +262,12 @@ class MPFController:
         x0 = np.array([qv[0], qv[1], qv[2], tau0])
         p = self.ocp.parameters(x0, wv, E, L, z, s0, self._path.parameter_vector)
 
-        w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
         t_start = time.perf_counter()
-        sol = self.backend.solve(w0, p, lam_x0, lam_g0)
+        if self.config.warm_start and self._plan is not None:
+            w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
+            sol = self.backend.solve(w0, p, lam_x0, lam_g0)
+        else:
+            sol = self._multi_start(x0, p, s0)
         solve_time = time.perf_counter() - t_start
         X, U = self.ocp.unpack(sol.w)
         success = sol.success
@@ -346,17 +354,53 @@ class MPFController:
             lam_x = self._shift_stagewise(plan.lam_x, shift)
             lam_g = self._shift_constraints(plan.lam_g, shift)
             return self.ocp.pack(X, U), lam_x, lam_g
-        # cold start: nominal-rate virtual point, straight-flight rollout
-        u_tau = self._nominal_rate(x0[3], s0)
-        U = np.tile(np.array([u_tau, 0.0]), (N, 1))
+        return self._cold_guess(self.config.cold_start[0], x0, p, s0), None, None
+
+    def _cold_guess(self, kind: str, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> NDArray[np.float64]:
+        """Cold-start guesses (see the module docstring and docs/ocp.md).
+
+        ``nominal-rate``: straight-flight rollout, virtual point at the nominal rate;
+        ``zero-rate``: the same rollout with the virtual point standing still;
+        ``reference``: the kite guessed on the path ahead of the virtual point.
+        """
+        N = self.config.horizon
+        dt = self.config.dt
+        u_nom = self._nominal_rate(x0[3], s0)
         X = np.empty((N + 1, NX))
         X[0] = x0
-        for k in range(N):
-            X[k + 1] = np.asarray(self.ocp.f_discrete(X[k], U[k], p)).reshape(-1)
+        if kind == "reference":
+            taus = x0[3] + u_nom * dt * np.arange(N + 1)
+            ref = self._path.sample(taus).q
+            X[1:, :3] = ref[1:]
+            X[1:, 2] += 2 * np.pi * np.round((x0[2] - ref[0, 2]) / (2 * np.pi))
+            X[:, 3] = taus
+            U = np.column_stack([np.full(N, u_nom), np.diff(X[:, 2]) / dt])
+        else:
+            u_tau = u_nom if kind == "nominal-rate" else 0.0
+            U = np.tile(np.array([u_tau, 0.0]), (N, 1))
+            for k in range(N):
+                X[k + 1] = np.asarray(self.ocp.f_discrete(X[k], U[k], p)).reshape(-1)
         X[:, 0] = np.clip(X[:, 0], 0.0, self.ocp.ubw[self.ocp.x_index[-1, 0]])
         lim = self.ocp.ubw[self.ocp.x_index[-1, 1]]
         X[:, 1] = np.clip(X[:, 1], -lim, lim)
-        return self.ocp.pack(X, U), None, None
+        U[:, 1] = np.clip(U[:, 1], -self.config.u_gamma_max, self.config.u_gamma_max)
+        return self.ocp.pack(X, U)
+
+    def _multi_start(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
+        """Solve from every configured cold-start guess; keep the converged one of least cost."""
+        best: BackendResult | None = None
+        first: BackendResult | None = None
+        iterations = 0
+        for kind in self.config.cold_start:
+            sol = self.backend.solve(self._cold_guess(kind, x0, p, s0), p, None, None)
+            iterations += max(sol.iterations, 0)
+            first = first or sol
+            if sol.success and (best is None or sol.cost < best.cost):
+                best = sol
+        chosen = best if best is not None else first
+        if chosen is None:  # pragma: no cover - cold_start is validated non-empty
+            raise ConfigurationError("cold_start must name at least one guess")
+        return dataclasses.replace(chosen, iterations=iterations)
 
     def _shift_stagewise(self, lam_x: NDArray[np.float64], shift: int) -> NDArray[np.float64]:
         N = self.config.horizon

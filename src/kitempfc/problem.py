@@ -108,6 +108,10 @@ class MPFCConfig:
         NLP is built; unknown keys raise :class:`ConfigurationError`.
     warm_start : bool
         Warm start each solve from the shifted previous solution (primal and dual).
+    cold_start : tuple of str
+        Initial guesses tried at a cold start, best converged cost kept; any of
+        ``"nominal-rate"``, ``"zero-rate"``, ``"reference"`` (see
+        :mod:`kitempfc.controller`). One entry = a single cold solve.
     """
 
     horizon: int = 10
@@ -127,6 +131,7 @@ class MPFCConfig:
     solver: str = "ipopt"
     solver_options: Mapping[str, Any] | None = None
     warm_start: bool = True
+    cold_start: tuple[str, ...] = ("nominal-rate", "zero-rate", "reference")
     _frozen_options: tuple[tuple[str, Any], ...] = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
@@ -149,6 +154,11 @@ class MPFCConfig:
         if self.solver_options is not None and not isinstance(self.solver_options, Mapping):
             raise ConfigurationError(f"solver_options must be a mapping, got {type(self.solver_options).__name__}")
         object.__setattr__(self, "solver_options", dict(self.solver_options or {}))
+        guesses = tuple(self.cold_start) if not isinstance(self.cold_start, str) else (self.cold_start,)
+        allowed = ("nominal-rate", "zero-rate", "reference")
+        if not guesses or any(g not in allowed for g in guesses):
+            raise ConfigurationError(f"cold_start must be a non-empty tuple of {allowed}, got {self.cold_start!r}")
+        object.__setattr__(self, "cold_start", guesses)
 
     @property
     def horizon_time(self) -> float:
