@@ -24,6 +24,7 @@ the symbolic ``reference`` used inside the NLP returns ``atan2`` in
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -110,9 +111,10 @@ class PathFamily:
         q = ca.vertcat(th, ph, gamma)
         m = ca.vertcat(dth, dph, dgamma)
         #: CasADi function ``(tau, p) -> q_ref`` with ``gamma_ref`` in (-pi, pi].
-        self.reference = ca.Function(f"{self.name}_qref", [tau, p], [q], ["tau", "p"], ["q_ref"])
+        fname = "path_" + re.sub(r"[^A-Za-z0-9]+", "_", self.name).strip("_")
+        self.reference = ca.Function(f"{fname}_qref", [tau, p], [q], ["tau", "p"], ["q_ref"])
         #: CasADi function ``(tau, p) -> m = d q_ref / d tau``.
-        self.tangent = ca.Function(f"{self.name}_m", [tau, p], [m], ["tau", "p"], ["m"])
+        self.tangent = ca.Function(f"{fname}_m", [tau, p], [m], ["tau", "p"], ["m"])
 
     @property
     def n_parameters(self) -> int:
