@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigurationError
 
@@ -39,7 +37,7 @@ def positive_int(name: str, value: int) -> int:
     return int(value)
 
 
-def vector(name: str, value: Sequence[float] | NDArray[np.float64], size: int) -> NDArray[np.float64]:
+def vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
     """Return ``value`` as a finite float vector of length ``size`` or raise."""
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)

@@ -38,7 +38,7 @@ which makes the constraint nearly vacuous. See ``docs/ocp.md``.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -240,7 +240,7 @@ class OCP:
     # ----------------------------------------------------------------- build
     def _build(self) -> None:
         cfg = self.config
-        sym = ca.SX.sym if cfg.graph == "SX" else ca.MX.sym
+        sym: Callable[..., Any] = ca.SX.sym if cfg.graph == "SX" else ca.MX.sym
         N = cfg.horizon
         lay = self.layout
         p = sym("p", lay.size)

@@ -234,7 +234,7 @@ def simulate(
 
     def phase_at(t: float) -> int:
         tc = t % cycle
-        return int(min(np.searchsorted(ends, tc + 1e-9 * dt, side="right"), len(phases) - 1))
+        return min(int(np.searchsorted(ends, tc + 1e-9 * dt, side="right")), len(phases) - 1)
 
     controller.reset()
     cols: dict[str, list[Any]] = {
