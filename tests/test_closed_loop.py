@@ -49,25 +49,22 @@ def test_metrics_consistent(nominal):
 
 
 def test_pumping_cycle_recovers_after_each_switch():
-    sc = get_scenario("pumping-cycle")
-    out, inn = sc.phases
-    phases = (
-        k.Phase("reel-out", out.path, 15.0, out.reel_rate),
-        k.Phase("reel-in", inn.path, 10.0, inn.reel_rate),
-    )
-    ctrl = k.MPFController(out.path, config=sc.config)
-    res = k.simulate(ctrl, INITIAL_STATE, phases, duration=50.0, name="pumping-short")
+    """The full pumping-cycle scenario (2 cycles, 3 path switches) recovers after every switch."""
+    res = run_scenario("pumping-cycle")
     m = compute_metrics(res)
     assert len(m.recovery_times) == 3
     for r in m.recovery_times:
         assert r < 5.0
-    # tether: +0.5 m/s for 15 s, -1 m/s for 10 s
-    assert res.L[int(15.0 / 0.1)] == pytest.approx(107.5)
-    assert res.L[int(25.0 / 0.1)] == pytest.approx(97.5)
-    # right after a switch the error jumps by about the change in h
-    k0 = int(15.0 / 0.1)
-    assert position_error(res)[k0] > 0.2
-    assert position_error(res)[k0 - 1] < 0.01
+    # tether: +0.5 m/s for 40 s, -1 m/s for 20 s, back to 100 m
+    assert res.L[400] == pytest.approx(120.0)
+    assert res.L[600] == pytest.approx(100.0)
+    assert res.L.min() == pytest.approx(100.0)
+    pos = position_error(res)
+    for k0 in (400, 600, 1000):  # right after a switch the error jumps by about |pi/4 - pi/6|
+        assert pos[k0] > 0.2
+        assert pos[k0 - 1] < 0.01
+    assert m.rms_after_convergence < 0.005
+    assert np.all(np.abs(res.u[:, 1]) <= 20.0)
 
 
 @pytest.mark.parametrize(("r_tau", "tol"), [(0.1, 0.015), (0.0, 0.003)])

@@ -189,3 +189,23 @@ def test_fallback_policy_used_on_failure():
     res = c.step([0.7, 0.6, -1.0])
     assert res.fallback == "test-policy"
     np.testing.assert_allclose(res.u, [0.7, -1.5])
+
+
+def test_multi_start_never_worse_than_single_guesses():
+    """The default cold start keeps the least-cost converged optimum of its three guesses."""
+    rng = np.random.default_rng(0)
+    states = [np.array([rng.uniform(0.3, 0.8), rng.uniform(-0.7, 0.7), rng.uniform(-3, 3)]) for _ in range(8)]
+    path = k.lemniscate()
+    multi = k.MPFController(path)
+    singles = [k.MPFController(path, config=k.MPFCConfig(cold_start=(g,))) for g in multi.config.cold_start]
+    for q in states:
+        multi.reset()
+        best = multi.step(q)
+        assert best.success
+        for c in singles:
+            c.reset()
+            r = c.step(q)
+            if r.success:
+                assert best.cost <= r.cost + 1e-6
+    with pytest.raises(k.ConfigurationError, match="cold_start must be a non-empty tuple"):
+        k.MPFCConfig(cold_start=("guess",))

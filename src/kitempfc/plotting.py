@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path as FsPath
 
 import matplotlib
 
 matplotlib.use("Agg")
-
-import itertools
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -25,7 +24,7 @@ _PHASE_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure:
     """Fig. 2: flight trajectory in the (phi, theta) plane with every reference path of the run."""
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(7.0, 4.8), constrained_layout=True)
     seen: set[tuple[str, tuple[float, ...]]] = set()
     for i, ph in enumerate(result.phases):
         key = (ph.path.name, tuple(ph.path.parameter_vector))
@@ -34,30 +33,26 @@ def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure
         seen.add(key)
         g = ph.path.grid(600).q
         closed = np.vstack([g, g[:1]])
-        ax.plot(
-            closed[:, 1],
-            closed[:, 0],
-            "--",
-            color="0.3",
-            lw=1.2,
-            label=f"reference {ph.name} ({ph.path!r})" if i < 4 else None,
-        )
-    starts = [*list(result.phase_starts()), result.t.size]
+        params = ", ".join(f"{n}={val:.3g}" for n, val in ph.path.parameters.items())
+        col = _PHASE_COLORS[i % len(_PHASE_COLORS)]
+        ax.plot(closed[:, 1], closed[:, 0], color=col, lw=5.0, alpha=0.18, solid_capstyle="round")
+        ax.plot(closed[:, 1], closed[:, 0], "--", color=col, lw=0.9, label=f"reference, {ph.name}: {params}")
+    starts = [*result.phase_starts(), result.t.size]
     labelled: set[int] = set()
     for a, b in itertools.pairwise(starts):
         idx = int(result.phase[a])
         col = _PHASE_COLORS[idx % len(_PHASE_COLORS)]
-        lab = None if idx in labelled else f"flown: {result.phases[idx].name}"
+        lab = None if idx in labelled else f"flown, {result.phases[idx].name}"
         labelled.add(idx)
         sl = slice(a, min(b + 1, result.t.size))
-        ax.plot(result.q[sl, 1], result.q[sl, 0], color=col, lw=1.0, label=lab)
-    ax.plot(result.q[0, 1], result.q[0, 0], "ko", label="start")
+        ax.plot(result.q[sl, 1], result.q[sl, 0], color=col, lw=0.9, label=lab)
+    ax.plot(result.q[0, 1], result.q[0, 0], "ko", ms=5, label="start")
     ax.set_xlabel(r"azimuth $\varphi$ [rad]")
     ax.set_ylabel(r"elevation $\vartheta$ [rad]")
     ax.set_title(title or f"Closed-loop flight, {result.name} ({result.t[-1] + result.dt:.0f} s)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower center", ncol=2)
+    ax.legend(fontsize=7, loc="lower center", ncol=2, framealpha=0.9)
     return fig
 
 

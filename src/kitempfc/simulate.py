@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
 from .controller import MPFController, StepResult
-from .errors import ConfigurationError
+from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, dynamics, speed
 from .paths import Path, path_error
 from .wind import ConstantWind, WindModel
@@ -289,7 +289,7 @@ def simulate(
         cols["c6e"].append(res.terminal_6e)
         q, L = plant.step(q, float(res.u[1]), wind=wv, tether_length=L, reel_rate=z, dt=dt)
         if not (np.all(np.isfinite(q)) and 0.0 <= q[0] < math.pi / 2 and abs(q[1]) < math.pi / 2 and L > 0):
-            raise ConfigurationError(
+            raise StateError(
                 f"the plant left the state space Q at t = {t + dt:.3f} s (q = {q}, L = {L:.3f} m); the run is stopped"
             )
         if progress is not None:
