@@ -1,0 +1,238 @@
+"""C code generation of CasADi functions, compiled with the system C compiler and cached on disk.
+
+:func:`compile_functions` generates one C file for a set of CasADi functions,
+hashes its text (together with the compiler command and the CasADi version),
+and loads ``<cache>/<hash>/<name>.so`` with :func:`casadi.external`, building
+it with the C compiler first if it is not in the cache. Any change of the
+problem changes the generated code, hence the hash, hence triggers a rebuild;
+stale entries are simply never loaded again. Shared objects are never written
+inside the source tree.
+
+Without a working compiler (or with ``compile="never"``) the original
+functions are returned unchanged: CasADi then evaluates them with its virtual
+machine, which is slower but gives the same numbers.
+
+:class:`BufferedFunction` evaluates a CasADi function through
+``Function.buffer()`` on preallocated numpy arrays. A plain ``f(x)`` call from
+Python costs 20-50 µs of argument conversion; a buffered call costs < 1 µs.
+
+Cache location: ``$KITEMPFC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/kitempfc``,
+else ``~/.cache/kitempfc``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigurationError
+
+__all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "find_compiler"]
+
+CompileMode = Literal["auto", "always", "never"]
+COMPILE_MODES = ("auto", "always", "never")
+#: Flags used to build the shared objects.
+CFLAGS = ("-O1", "-fPIC", "-shared")
+
+
+def cache_dir() -> Path:
+    """Directory of the compiled-function cache (created on demand)."""
+    env = os.environ.get("KITEMPFC_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "kitempfc"
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$KITEMPFC_CC``, ``$CC``, then ``gcc``/``cc``/``clang`` on PATH.
+
+    ``KITEMPFC_CC=none`` disables compilation (pure-CasADi fallback).
+    """
+    for env in ("KITEMPFC_CC", "CC"):
+        value = os.environ.get(env)
+        if value:
+            if value.lower() in ("none", "0", "false"):
+                return None
+            found = shutil.which(value)
+            if found:
+                return found
+    for cand in ("gcc", "cc", "clang"):
+        found = shutil.which(cand)
+        if found:
+            return found
+    return None
+
+
+@dataclass(frozen=True)
+class CompileReport:
+    """How :func:`compile_functions` obtained the functions.
+
+    Attributes
+    ----------
+    mode : {"compiled", "cached", "interpreted"}
+        ``"compiled"``: built now; ``"cached"``: loaded from the cache;
+        ``"interpreted"``: CasADi virtual machine (no compiler or compilation off/failed).
+    path : str
+        Shared object used ("" if interpreted).
+    key : str
+        Hash of the generated code ("" if no code was generated).
+    reason : str
+        Why the functions are interpreted, if they are.
+    """
+
+    mode: str
+    path: str = ""
+    key: str = ""
+    reason: str = ""
+
+
+def _code_key(source: str, compiler: str) -> str:
+    h = hashlib.sha256()
+    h.update(source.encode())
+    h.update(compiler.encode())
+    h.update(" ".join(CFLAGS).encode())
+    h.update(ca.__version__.encode())
+    return h.hexdigest()[:20]
+
+
+def compile_functions(
+    functions: Sequence[ca.Function],
+    name: str,
+    *,
+    mode: CompileMode = "auto",
+    directory: Path | None = None,
+) -> tuple[list[ca.Function], CompileReport]:
+    """Compile ``functions`` into one cached shared object and load them.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+        SX functions (or functions CasADi can generate code for).
+    name : str
+        Base name of the generated C file (a valid C identifier prefix).
+    mode : {"auto", "always", "never"}
+        ``"auto"``: compile if a C compiler is found, else fall back to the
+        interpreted functions; ``"always"``: raise if compilation is impossible;
+        ``"never"``: return the functions unchanged.
+    directory : Path, optional
+        Cache directory (default :func:`cache_dir`).
+
+    Returns
+    -------
+    functions : list of casadi.Function
+        The loaded (or original) functions, same order and names.
+    report : CompileReport
+    """
+    if mode not in COMPILE_MODES:
+        raise ConfigurationError(f"compile mode must be one of {COMPILE_MODES}, got {mode!r}")
+    funcs = list(functions)
+    if mode == "never":
+        return funcs, CompileReport("interpreted", reason="compilation disabled (compile='never')")
+    compiler = find_compiler()
+    if compiler is None:
+        if mode == "always":
+            raise ConfigurationError("compile='always' but no C compiler was found (set CC or KITEMPFC_CC)")
+        return funcs, CompileReport("interpreted", reason="no C compiler found")
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in funcs:
+        cg.add(f)
+    source = cg.dump()
+    key = _code_key(source, compiler)
+    root = (directory if directory is not None else cache_dir()) / key
+    so_path = root / f"{name}.so"
+    report_mode = "cached"
+    if not so_path.is_file():
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=root) as tmp:
+                c_path = Path(tmp) / f"{name}.c"
+                c_path.write_text(source)
+                tmp_so = Path(tmp) / f"{name}.so"
+                proc = subprocess.run(
+                    [compiler, *CFLAGS, str(c_path), "-o", str(tmp_so), "-lm"],
+                    capture_output=True,
+                    text=True,
+                    timeout=300,
+                    check=False,
+                )
+                if proc.returncode != 0:
+                    raise RuntimeError(proc.stderr[-400:])
+                os.replace(tmp_so, so_path)  # atomic: concurrent builders never see half a file
+            report_mode = "compiled"
+        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+            if mode == "always":
+                raise ConfigurationError(f"compiling {name}.c with {compiler} failed: {exc}") from exc
+            return funcs, CompileReport("interpreted", key=key, reason=f"compilation failed: {exc}")
+    try:
+        loaded = [ca.external(f.name(), str(so_path)) for f in funcs]
+    except RuntimeError as exc:
+        if mode == "always":
+            raise ConfigurationError(f"loading {so_path} failed: {exc}") from exc
+        return funcs, CompileReport("interpreted", key=key, reason=f"loading failed: {exc}")
+    return loaded, CompileReport(report_mode, path=str(so_path), key=key)
+
+
+class BufferedFunction:
+    """Low-overhead evaluation of a CasADi function on preallocated numpy arrays.
+
+    ``inputs[i]`` and ``outputs[i]`` are flat float arrays holding the
+    nonzeros (column-major) of argument / result ``i``. Write into the inputs
+    (``bf.inputs[i][:] = ...``), call :meth:`eval`, read the outputs. The
+    arrays stay bound to the function: never rebind them, only write into them.
+
+    Parameters
+    ----------
+    f : casadi.Function
+    inputs : sequence of ndarray or None, optional
+        Arrays to bind as inputs (shared with another buffered function, e.g.
+        the outputs of a previous stage); ``None`` entries are allocated.
+    """
+
+    def __init__(self, f: ca.Function, inputs: Sequence[NDArray[np.float64] | None] | None = None) -> None:
+        self.function = f
+        given = list(inputs) if inputs is not None else []
+        given += [None] * (f.n_in() - len(given))
+        self.inputs: list[NDArray[np.float64]] = []
+        for i in range(f.n_in()):
+            arr = given[i]
+            if arr is None:
+                arr = np.zeros(f.nnz_in(i))
+            if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != f.nnz_in(i):
+                raise ConfigurationError(
+                    f"input {i} of {f.name()} must be a contiguous float64 array of size {f.nnz_in(i)}"
+                )
+            self.inputs.append(arr)
+        self.outputs: list[NDArray[np.float64]] = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._buf, self._eval = f.buffer()
+        for i, arr in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(arr))
+
+    def eval(self) -> None:
+        """Evaluate on the bound arrays."""
+        self._eval()
+
+    def stats(self) -> dict[str, object]:
+        """Statistics of the last evaluation (solver status for conic/nlpsol functions)."""
+        return dict(self._buf.stats())
+
+    def __call__(self, *args: NDArray[np.float64] | float) -> list[NDArray[np.float64]]:
+        """Copy ``args`` into the inputs, evaluate, return copies of the outputs."""
+        for dst, src in zip(self.inputs, args, strict=False):
+            dst[:] = np.ravel(src) if not np.isscalar(src) else src
+        self._eval()
+        return [o.copy() for o in self.outputs]

@@ -1,0 +1,420 @@
+r"""Structure-exploiting SQP and real-time-iteration (RTI) back ends.
+
+Both back ends solve the multiple-shooting NLP of :class:`~kitempfc.problem.OCP`
+by sequential quadratic programming on its **condensed** QP:
+
+* The linearised dynamics ``dx_{k+1} = A_k dx_k + B_k du_k - g_{k+1}`` with
+  ``dx_0 = x̂_0 - x_0`` are eliminated symbolically, so every primal step is
+  ``dz = M du + m`` and the QP has only the ``N*nu = 20`` input steps as
+  variables, the state bounds and the terminal constraints (6d), (6e) as
+  ``nA = 22`` dense rows, and the input bounds as simple bounds.
+* Linearisation, Hessian and condensing form **one** CasADi SX function
+  (``prep``), the dual recovery (the dynamics multipliers by the backward
+  recursion ``λ_N = -r_N``, ``λ_k = A_kᵀ λ_{k+1} - r_k``) another (``expand``);
+  both are C code compiled with the system compiler and cached on disk
+  (:mod:`kitempfc.codegen`), with an interpreted fallback.
+* The dense QP is solved by DAQP (dual active set, in the CasADi wheel).
+* All three are evaluated through ``Function.buffer()`` on preallocated numpy
+  arrays that are chained (the outputs of one stage *are* the inputs of the
+  next), so a Python-level SQP iteration costs a few microseconds of overhead.
+
+:class:`SQPBackend` (``solver="sqp"``) iterates full steps from the warm start
+until the KKT residual (stationarity, primal feasibility, complementarity,
+infinity norms) is below ``tol``; the exact Hessian of the Lagrangian is used
+(shifted to positive definiteness when the condensed Hessian is not) or the
+Gauss–Newton one. If it does not converge in ``max_iter`` iterations it falls
+back to IPOPT from the same guess, so the result is always a converged KKT
+point when one is found.
+
+:class:`RTIBackend` (``solver="rti"``) is the real-time iteration of Diehl et
+al.: one SQP iteration per sample with a Gauss–Newton Hessian, split into a
+*preparation* phase (linearise and condense at the shifted previous solution,
+before the measurement is known) and a *feedback* phase (insert the new
+parameters through the precomputed first-order sensitivity of the QP data and
+solve the small QP). It returns an approximation of the NLP solution, not a
+converged one; see ``docs/performance.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .codegen import COMPILE_MODES, BufferedFunction, CompileMode, CompileReport, compile_functions
+from .errors import ConfigurationError
+from .problem import NU, NX, OCP
+
+__all__ = ["CondensedQP", "SQPOptions", "gauss_newton_residual"]
+
+Hessian = Literal["exact", "gauss-newton"]
+_BIG = 1e20  # stand-in for infinite bounds in the complementarity measure (the QP gets the true inf)
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Options of the ``"sqp"`` and ``"rti"`` back ends (``MPFCConfig.solver_options``).
+
+    Parameters
+    ----------
+    hessian : {"exact", "gauss-newton"}
+        Hessian of the QP. Default ``"gauss-newton"`` (positive semidefinite, no
+        multipliers needed; linear but fast convergence here). ``"exact"`` uses the
+        Hessian of the Lagrangian, made positive definite by :meth:`CondensedQP.convexify`;
+        it currently converges *slower* on this problem (see ``docs/performance.md``).
+        RTI always uses Gauss–Newton.
+    tol : float
+        KKT tolerance (infinity norm of stationarity, primal infeasibility and
+        complementarity), > 0. Default 1e-8.
+    max_iter : int
+        SQP iterations before falling back, >= 1. Default 25.
+    fallback : {"ipopt", "none"}
+        What to do when the SQP does not converge.
+    compile : {"auto", "always", "never"}
+        C compilation of the SQP functions (see :mod:`kitempfc.codegen`).
+    regularization : float
+        Multiple of the identity added to the condensed Hessian, >= 0. Default 1e-10.
+    """
+
+    hessian: Hessian = "gauss-newton"
+    tol: float = 1e-8
+    max_iter: int = 25
+    fallback: Literal["ipopt", "none"] = "ipopt"
+    compile: CompileMode = "auto"
+    regularization: float = 1e-10
+
+    def __post_init__(self) -> None:
+        if self.hessian not in ("exact", "gauss-newton"):
+            raise ConfigurationError(f"hessian must be 'exact' or 'gauss-newton', got {self.hessian!r}")
+        if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
+            raise ConfigurationError(f"tol must be a finite number > 0, got {self.tol!r}")
+        if not (isinstance(self.max_iter, int) and not isinstance(self.max_iter, bool) and self.max_iter >= 1):
+            raise ConfigurationError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        if self.fallback not in ("ipopt", "none"):
+            raise ConfigurationError(f"fallback must be 'ipopt' or 'none', got {self.fallback!r}")
+        if self.compile not in COMPILE_MODES:
+            raise ConfigurationError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
+        if not (isinstance(self.regularization, (int, float)) and self.regularization >= 0):
+            raise ConfigurationError(f"regularization must be >= 0, got {self.regularization!r}")
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None, solver: str) -> SQPOptions:
+        """Build from ``MPFCConfig.solver_options``; unknown keys raise :class:`ConfigurationError`."""
+        opts = dict(options or {})
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(opts) - set(allowed))
+        if unknown:
+            raise ConfigurationError(
+                f"unknown solver_options {unknown} for solver {solver!r}; allowed: {', '.join(allowed)}"
+            )
+        return cls(**opts)
+
+
+def _sx_ocp(ocp: OCP) -> OCP:
+    """The same OCP with an SX graph (needed for code generation and condensing)."""
+    if ocp.config.graph == "SX":
+        return ocp
+    return OCP(ocp.config.replace(graph="SX"), ocp.family)
+
+
+def gauss_newton_residual(ocp: OCP) -> Any:
+    r"""Residual ``r(w, p)`` with ``J = 1/2 |r|^2`` (SX), for the Gauss–Newton Hessian ``J_rᵀ J_r``."""
+    cfg = ocp.config
+    N = cfg.horizon
+    w, p = ocp.w, ocp.p
+    sq = ca.DM(np.sqrt(cfg.dt * np.asarray(cfg.Q)))
+    sr = ca.DM(np.sqrt(2.0 * cfg.dt * np.asarray(cfg.R)))
+    parts = []
+    for k in range(N):
+        e = ocp.f_error(w[ocp.x_index[k]], p)[0]
+        parts += [sq * e, sr * w[ocp.u_index[k]]]
+    if cfg.terminal_penalty:
+        parts.append(ca.DM(np.sqrt(np.asarray(cfg.Q_e))) * ocp.f_error(w[ocp.x_index[N]], p)[0])
+    return ca.vertcat(*parts)
+
+
+def _dense(x: Any) -> Any:
+    return ca.densify(x)
+
+
+class CondensedQP:
+    """Symbolic condensing of the SQP subproblem of an :class:`OCP`, compiled.
+
+    Parameters
+    ----------
+    ocp : OCP
+    hessian : {"exact", "gauss-newton"}
+    regularization : float
+    sensitivities : bool
+        Also output the derivative of the QP vector data with respect to ``p``
+        (for the RTI feedback phase).
+    compile : {"auto", "always", "never"}
+
+    Attributes
+    ----------
+    prep : BufferedFunction
+        Inputs ``(w, p, lam_g, lam_x)``; outputs ``(H, g, A, lbA, ubA, lbU, ubU,
+        M, m, HM, hm, Jt, Ablk, f, kkt[, dg/dp, dlbA/dp, dubA/dp])`` (dense, column-major).
+    qp : BufferedFunction
+        DAQP ``conic`` whose ``h, g, a, lba, uba, lbx, ubx`` are the prep outputs.
+    expand : BufferedFunction
+        Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U)`` (prep and QP outputs);
+        outputs ``(w_new, lam_g, lam_x)``.
+    report : CompileReport
+    """
+
+    def __init__(
+        self,
+        ocp: OCP,
+        hessian: Hessian = "exact",
+        *,
+        regularization: float = 1e-10,
+        sensitivities: bool = False,
+        compile: CompileMode = "auto",
+    ) -> None:
+        ocp = _sx_ocp(ocp)
+        self.ocp = ocp
+        cfg = ocp.config
+        N = cfg.horizon
+        n_w, n_g = ocp.n_w, ocp.n_g
+        w, p, g, J = ocp.w, ocp.p, ocp.g, ocp.J
+        lam_g = ca.SX.sym("lam_g", n_g)
+        lam_x = ca.SX.sym("lam_x", n_w)
+        n_dyn = NX * (N + 1)
+        if n_g < n_dyn:  # pragma: no cover - structural invariant of OCP
+            raise ConfigurationError("OCP has fewer constraint rows than dynamics rows")
+
+        Jg = ca.jacobian(g, w)
+        gf = ca.gradient(J, w)
+        # --- dynamics blocks: g_{k+1} = x_{k+1} - F(x_k, u_k)  ->  A_k = -dg/dx_k, B_k = -dg/du_k
+        A_blocks, B_blocks = [], []
+        for k in range(N):
+            rows = list(range(NX * (k + 1), NX * (k + 2)))
+            A_blocks.append(-Jg[rows, list(ocp.x_index[k])])
+            B_blocks.append(-Jg[rows, list(ocp.u_index[k])])
+        n_u = N * NU
+        du = ca.SX.sym("du", n_u)
+        dx = -g[0:NX]
+        dz_parts = []
+        for k in range(N):
+            duk = du[NU * k : NU * (k + 1)]
+            dz_parts += [dx, duk]
+            dx = ca.mtimes(A_blocks[k], dx) + ca.mtimes(B_blocks[k], duk) - g[NX * (k + 1) : NX * (k + 2)]
+        dz_parts.append(dx)
+        dz = ca.vertcat(*dz_parts)  # stage-wise, same order as w
+        M = _dense(ca.jacobian(dz, du))
+        m = _dense(ca.substitute(dz, du, ca.DM.zeros(n_u)))
+
+        if hessian == "exact":
+            H = ca.hessian(J + ca.dot(lam_g, g), w)[0]
+        else:
+            Jr = ca.jacobian(gauss_newton_residual(ocp), w)
+            H = ca.mtimes(Jr.T, Jr)
+        HM = _dense(ca.mtimes(H, M))
+        hm = _dense(ca.mtimes(H, m) + gf)
+        Hc = ca.mtimes(M.T, HM)
+        Hc = 0.5 * (Hc + Hc.T) + regularization * ca.DM.eye(n_u)
+        gc = ca.mtimes(M.T, hm)
+
+        # --- rows: bounded state entries, then the non-dynamics constraints
+        u_idx = ocp.u_index.reshape(-1)
+        x_idx = ocp.x_index.reshape(-1)
+        lbw, ubw = ocp.lbw, ocp.ubw
+        b_rows = [int(i) for i in x_idx if math.isfinite(lbw[i]) or math.isfinite(ubw[i])]
+        t_rows = list(range(n_dyn, n_g))
+        self.n_bound_rows = len(b_rows)
+        self.n_terminal_rows = len(t_rows)
+        lb_b = ca.DM(lbw[b_rows])
+        ub_b = ca.DM(ubw[b_rows])
+        A_rows = [M[b_rows, :]]
+        lbA = [lb_b - w[b_rows] - m[b_rows]]
+        ubA = [ub_b - w[b_rows] - m[b_rows]]
+        if t_rows:
+            Jt = _dense(Jg[t_rows, :])
+            gt = g[t_rows]
+            A_rows.append(ca.mtimes(Jt, M))
+            lbA.append(ca.DM(ocp.lbg[t_rows]) - gt - ca.mtimes(Jt, m))
+            ubA.append(ca.DM(ocp.ubg[t_rows]) - gt - ca.mtimes(Jt, m))
+        else:
+            Jt = ca.SX(0, n_w)
+        Ac = _dense(ca.vertcat(*A_rows))
+        lbA_e = _dense(ca.vertcat(*lbA))
+        ubA_e = _dense(ca.vertcat(*ubA))
+        lbU = _dense(ca.DM(lbw[u_idx]) - w[u_idx])
+        ubU = _dense(ca.DM(ubw[u_idx]) - w[u_idx])
+        Ablk = _dense(ca.horzcat(*A_blocks))
+
+        # --- KKT residual at (w, lam_g, lam_x), CasADi sign convention L = f + lam_g'g + lam_x'w
+        stat = ca.mmax(ca.fabs(gf + ca.mtimes(Jg.T, lam_g) + lam_x))
+        lbg_c = ca.DM(np.clip(ocp.lbg, -_BIG, _BIG))
+        ubg_c = ca.DM(np.clip(ocp.ubg, -_BIG, _BIG))
+        lbw_c = ca.DM(np.clip(lbw, -_BIG, _BIG))
+        ubw_c = ca.DM(np.clip(ubw, -_BIG, _BIG))
+        prim = ca.fmax(
+            ca.mmax(ca.fmax(ca.fmax(lbg_c - g, g - ubg_c), 0)),
+            ca.mmax(ca.fmax(ca.fmax(lbw_c - w, w - ubw_c), 0)),
+        )
+        # complementarity: positive multipliers pair with the upper bound, negative with the lower
+        ineq = [i for i in range(n_g) if ocp.lbg[i] != ocp.ubg[i]]
+        comp_g = ca.mmax(
+            ca.fabs(
+                ca.fmax(lam_g[ineq], 0) * ca.fmin(ubg_c[ineq] - g[ineq], _BIG)
+                + ca.fmin(lam_g[ineq], 0) * ca.fmin(g[ineq] - lbg_c[ineq], _BIG)
+            )
+        )
+        bounded = [i for i in range(n_w) if math.isfinite(lbw[i]) or math.isfinite(ubw[i])]
+        comp_x = ca.mmax(
+            ca.fabs(
+                ca.fmax(lam_x[bounded], 0) * (ubw_c[bounded] - w[bounded])
+                + ca.fmin(lam_x[bounded], 0) * (w[bounded] - lbw_c[bounded])
+            )
+        )
+        kkt = ca.vertcat(stat, prim, ca.fmax(comp_g, comp_x))
+
+        outs = [_dense(Hc), _dense(gc), Ac, lbA_e, ubA_e, lbU, ubU, M, m, HM, hm, _dense(Jt), Ablk, J, kkt]
+        names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk", "f", "kkt"]
+        if sensitivities:
+            outs += [_dense(ca.jacobian(gc, p)), _dense(ca.jacobian(lbA_e, p)), _dense(ca.jacobian(ubA_e, p))]
+            names += ["dg_dp", "dlbA_dp", "dubA_dp"]
+        tag = "gn" if hessian != "exact" else "ex"
+        prep_f = ca.Function(f"kmpfc_prep_{tag}", [w, p, lam_g, lam_x], outs, ["w", "p", "lam_g", "lam_x"], names)
+
+        # --- dual recovery and primal update
+        n_A = self.n_bound_rows + self.n_terminal_rows
+        s_w = ca.SX.sym("w", n_w)
+        s_M = ca.SX.sym("M", n_w, n_u)
+        s_m = ca.SX.sym("m", n_w)
+        s_HM = ca.SX.sym("HM", n_w, n_u)
+        s_hm = ca.SX.sym("hm", n_w)
+        s_Jt = ca.SX.sym("Jt", len(t_rows), n_w)
+        s_A = ca.SX.sym("Ablk", NX, NX * N)
+        s_du = ca.SX.sym("du", n_u)
+        s_lA = ca.SX.sym("lam_A", n_A)
+        s_lU = ca.SX.sym("lam_U", n_u)
+        lx = ca.SX.zeros(n_w)
+        for j, i in enumerate(u_idx):
+            lx[int(i)] = s_lU[j]
+        for j, i in enumerate(b_rows):
+            lx[i] = s_lA[j]
+        lt = s_lA[self.n_bound_rows :]
+        r = ca.mtimes(s_HM, s_du) + s_hm + lx
+        if t_rows:
+            r = r + ca.mtimes(s_Jt.T, lt)
+        lam = [None] * (N + 1)
+        lam[N] = -r[list(ocp.x_index[N])]
+        for k in range(N - 1, -1, -1):
+            Ak = s_A[:, NX * k : NX * (k + 1)]
+            lam[k] = ca.mtimes(Ak.T, lam[k + 1]) - r[list(ocp.x_index[k])]
+        lam_g_new = ca.vertcat(*lam, lt)
+        w_new = s_w + ca.mtimes(s_M, s_du) + s_m
+        expand_f = ca.Function(
+            f"kmpfc_expand_{tag}",
+            [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU],
+            [w_new, lam_g_new, lx],
+        )
+        (prep_f, expand_f), self.report = compile_functions(
+            [prep_f, expand_f], f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile
+        )
+
+        self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
+        self.prep = BufferedFunction(prep_f)
+        self.o = {nm: i for i, nm in enumerate(names)}
+        po = self.prep.outputs
+        qp_f = ca.conic(
+            "kmpfc_qp",
+            "daqp",
+            {"h": ca.Sparsity.dense(n_u, n_u), "a": ca.Sparsity.dense(n_A, n_u)},
+            {"error_on_fail": False},
+        )
+        qp_in: list[NDArray[np.float64] | None] = [None] * qp_f.n_in()
+        for qname, oname in (("h", "H"), ("g", "g"), ("a", "A"), ("lba", "lbA"), ("uba", "ubA")):
+            qp_in[qp_f.index_in(qname)] = po[self.o[oname]]
+        qp_in[qp_f.index_in("lbx")] = po[self.o["lbU"]]
+        qp_in[qp_f.index_in("ubx")] = po[self.o["ubU"]]
+        self.qp = BufferedFunction(qp_f, qp_in)
+        qo = self.qp.outputs
+        self.qp_x = qo[qp_f.index_out("x")]
+        self.qp_cost = qo[qp_f.index_out("cost")]
+        self.expand = BufferedFunction(
+            expand_f,
+            [
+                self.prep.inputs[0],
+                po[self.o["M"]],
+                po[self.o["m"]],
+                po[self.o["HM"]],
+                po[self.o["hm"]],
+                po[self.o["Jt"]],
+                po[self.o["Ablk"]],
+                self.qp_x,
+                qo[qp_f.index_out("lam_a")],
+                qo[qp_f.index_out("lam_x")],
+            ],
+        )
+        # views used in the loops
+        pi = self.prep.inputs
+        self.w, self.p, self.lam_g, self.lam_x = pi[0], pi[1], pi[2], pi[3]
+        self.H = po[self.o["H"]].reshape(n_u, n_u)  # symmetric: order irrelevant
+        self.kkt = po[self.o["kkt"]]
+        self.A = po[self.o["A"]].reshape(n_u, n_A).T  # column-major storage -> row view
+        self.lbA = po[self.o["lbA"]]
+        self.ubA = po[self.o["ubA"]]
+        self.gvec = po[self.o["g"]]
+        self.b_rows = np.asarray(b_rows, dtype=np.int64)
+        self.t_rows = np.asarray(t_rows, dtype=np.int64)
+        self.f = po[self.o["f"]]
+        eo = self.expand.outputs
+        self.w_new, self.lam_g_new, self.lam_x_new = eo[0], eo[1], eo[2]
+
+    @property
+    def compile_report(self) -> CompileReport:
+        """How the SQP functions were obtained (compiled, cached or interpreted)."""
+        return self.report
+
+    def convexify(self) -> bool:
+        """Make the condensed Hessian positive definite in place; return whether it was changed.
+
+        The exact Hessian of the Lagrangian is typically indefinite in the full
+        input space even at a strict local minimum, where only the *reduced*
+        Hessian (on the null space of the active constraints) is positive
+        definite: the terminal constraints (6d), (6e) are bilinear. First, for
+        every row whose current multiplier is nonzero (predicted active), the
+        augmented-Lagrangian term ``rho/2 (a_i' du - b_i)^2`` is added
+        (``H += rho a_i a_i'``, ``g -= rho b_i a_i``, ``b_i`` the active bound):
+        it vanishes with its gradient on the constraint, so the QP solution and
+        multipliers are unchanged when the prediction is right, and by Debreu's
+        lemma it makes ``H`` positive definite for ``rho`` large enough. If that
+        fails, eigenvalues are clipped to ``1e-6 * max|eig|``.
+        """
+        H = self.H
+        try:
+            np.linalg.cholesky(H)
+            return False
+        except np.linalg.LinAlgError:
+            pass
+        lam_rows = np.concatenate([self.lam_x[self.b_rows], self.lam_g[self.t_rows]])
+        active = np.nonzero(lam_rows != 0.0)[0]
+        if active.size:
+            A = self.A[active]
+            b = np.where(lam_rows[active] > 0, self.ubA[active], self.lbA[active])
+            scale = max(1.0, float(np.max(np.abs(np.diag(H)))))
+            rho = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
+            H0 = H.copy()
+            for _ in range(4):
+                Ht = H0 + rho * (A.T @ A)
+                try:
+                    np.linalg.cholesky(Ht)
+                except np.linalg.LinAlgError:
+                    rho *= 10.0
+                    continue
+                H[:] = Ht
+                self.gvec -= rho * (A.T @ b)
+                return True
+        lam, V = np.linalg.eigh(H)
+        floor = 1e-6 * max(1.0, float(np.max(np.abs(lam))))
+        H[:] = (V * np.maximum(lam, floor)) @ V.T
+        return True
