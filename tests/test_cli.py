@@ -40,6 +40,8 @@ def test_run_writes_outputs(tmp_path, capsys):
     assert "| no-terminal | 2 |" in summary
     lines = (tmp_path / "no-terminal.csv").read_text().splitlines()
     assert len(lines) == 21
+    assert (tmp_path / "no-terminal_flight.png").stat().st_size > 0
+    assert (tmp_path / "no-terminal_states.png").stat().st_size > 0
 
 
 def test_reproduce_subset(tmp_path):

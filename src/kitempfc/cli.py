@@ -54,6 +54,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     res.write_csv(out / f"{sc.name}.csv")
     m = compute_metrics(res)
     write_summary([m], out)
+    if not args.no_plots:
+        from . import plotting
+
+        plotting.save(plotting.plot_flight(res), out / f"{sc.name}_flight.png")
+        plotting.save(plotting.plot_states(res), out / f"{sc.name}_states.png")
     print((out / "summary.md").read_text(), end="")
     print(f"time series: {out / (sc.name + '.csv')}")
     return 0
@@ -92,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
     p.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
+    p.add_argument("--no-plots", action="store_true", help="do not write SCENARIO_flight.png and SCENARIO_states.png")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
