@@ -209,3 +209,25 @@ def test_multi_start_never_worse_than_single_guesses():
                 assert best.cost <= r.cost + 1e-6
     with pytest.raises(k.ConfigurationError, match="cold_start must be a non-empty tuple"):
         k.MPFCConfig(cold_start=("guess",))
+
+
+def test_built_once_parameters_change_the_solution():
+    """Tether length, wind and path parameters are NLP parameters: same solver, different solutions."""
+    c = k.MPFController(k.lemniscate())
+    backend = c.backend
+    q = [0.6, 0.2, 0.3]
+    sols = []
+    for kwargs, path in (
+        ({}, k.lemniscate()),
+        ({"tether_length": 150.0}, k.lemniscate()),
+        ({"wind": (8.0, 2.0)}, k.lemniscate()),
+        ({}, k.lemniscate(h=math.pi / 4)),
+    ):
+        c.set_path(path)
+        c.reset()
+        r = c.step(q, **kwargs)
+        assert r.success
+        sols.append(r.x_pred)
+    assert c.backend is backend
+    for other in sols[1:]:
+        assert np.max(np.abs(other - sols[0])) > 1e-3
