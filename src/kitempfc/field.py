@@ -374,7 +374,8 @@ def _lambda0_candidates(sc: _Scaled) -> tuple[FloatArray, FloatArray]:
         phi = _quad(w, H4, w) - s24
         ok = np.isfinite(w).all(axis=-1) & (np.abs(phi) <= 1e-9 * np.maximum(s24, 1e-300))
     w = np.where(ok[..., None], w, np.nan)
-    mu = np.where(ok, 0.5 * kappa[:, None] * x, np.nan)
+    with np.errstate(over="ignore", invalid="ignore"):
+        mu = np.where(ok, 0.5 * kappa[:, None] * x, np.nan)
     return w, mu
 
 
@@ -470,7 +471,9 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     lam, mu = _multipliers(sc, np.nan_to_num(wt))
     mu = np.where(case_idx == 0, np.stack(cand_mu, axis=1)[np.arange(K), best], mu)
     # on-path: g = 0, so lam is undetermined; report 0 and mu from the first row
-    mu_on = (sc.h[:, 0] - sc.B[:, 0, 0] * w_on[:, 0]) / (2 * np.maximum(sc.H[:, 0, 0], 1e-300) * np.maximum(w_on[:, 0], 1e-300))
+    mu_on = (sc.h[:, 0] - sc.B[:, 0, 0] * w_on[:, 0]) / (
+        2 * np.maximum(sc.H[:, 0, 0], 1e-300) * np.maximum(w_on[:, 0], 1e-300)
+    )
     mu = np.where(on_path, mu_on, mu)
     lam = np.where(on_path | (case_idx == 0), 0.0, lam)
     # an active (11b) whose multiplier vanishes within round-off is the lambda = 0 case
@@ -808,7 +811,7 @@ def _nlp_solver() -> Any:
             "ipopt.sb": "yes",
             "ipopt.tol": 1e-13,
             "ipopt.constr_viol_tol": 1e-13,
-            "ipopt.max_iter": 500,
+            "ipopt.max_iter": 100,
             "print_time": False,
         }
         _NLP_CACHE["ipopt"] = ca.nlpsol("field11", "ipopt", {"x": w, "p": p, "f": f, "g": gc}, opts)
