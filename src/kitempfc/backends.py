@@ -10,18 +10,19 @@ iterations) can be added in one place: register a factory in
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ._casadi import SUCCESS_STATUSES, make_nlpsol
-from .errors import ConfigurationError
-from .problem import OCP, default_solver_options
+from .errors import ConfigurationError, SolverError
+from .problem import NU, NX, OCP, default_solver_options
 
-__all__ = ["BACKENDS", "Backend", "BackendResult", "IpoptBackend", "SQPBackend", "make_backend"]
+__all__ = ["BACKENDS", "Backend", "BackendResult", "IpoptBackend", "RTIBackend", "SQPBackend", "make_backend"]
 
 
 @dataclass(frozen=True)
@@ -138,16 +139,23 @@ class SQPBackend:
 
     name = "sqp"
 
-    def __init__(self, ocp: OCP) -> None:
+    def __init__(self, ocp: OCP, *, condensed: Any = None) -> None:
         from .sqp import CondensedQP, SQPOptions
 
         self.ocp = ocp
         self.options = SQPOptions.from_mapping(ocp.config.solver_options, self.name)
-        self.qp = CondensedQP(
-            ocp, self.options.hessian, regularization=self.options.regularization, compile=self.options.compile
-        )
+        if condensed is None:
+            condensed = CondensedQP(
+                ocp, self.options.hessian, regularization=self.options.regularization, compile=self.options.compile
+            )
+        elif condensed.hessian != self.options.hessian:
+            self.options = replace(self.options, hessian=condensed.hessian)
+        self.qp = condensed
         self._use_duals = bool(ocp.config.warm_start)
         self._ipopt: IpoptBackend | None = None
+        if self.options.fallback == "ipopt":  # built now, so that a fallback solve is not slowed by the build
+            cfg = ocp.config
+            self._ipopt = IpoptBackend(OCP(cfg.replace(solver="ipopt", solver_options={}), ocp.family))
         self.n_fallbacks = 0
         self.last_kkt = math.nan
 
@@ -176,9 +184,8 @@ class SQPBackend:
                 status=reason,
                 iterations=iterations,
             )
-        if self._ipopt is None:
-            cfg = self.ocp.config
-            self._ipopt = IpoptBackend(OCP(cfg.replace(solver="ipopt", solver_options={}), self.ocp.family))
+        if self._ipopt is None:  # pragma: no cover - built in __init__ when fallback == "ipopt"
+            raise SolverError("IPOPT fallback requested but not built")
         self.n_fallbacks += 1
         res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
         return BackendResult(
@@ -240,8 +247,158 @@ class SQPBackend:
         return self._fallback(w0, p, lam_x0, lam_g0, "max-iter", opts.max_iter)
 
 
+class RTIBackend:
+    """Real-time iteration: one Gauss–Newton SQP iteration per sample (``solver="rti"``).
+
+    Each :meth:`solve` is split into
+
+    * **feedback**: the QP prepared at the previous sample is corrected for the
+      new parameters ``p`` (measured state, wind, tether length, reel rate,
+      sampled speed, path) through its precomputed first-order sensitivity
+      ``d(QP data)/dp`` and solved; only ``u_0`` is needed to actuate;
+    * **preparation** (for the next sample, after the feedback): the full
+      primal step is expanded, shifted by one stage, and the next QP is
+      linearised and condensed around it with the current parameters and the
+      predicted next state.
+
+    The result is *not* a converged NLP solution (``status="rti"``). On a cold
+    start (no multipliers given, i.e. no previous plan) the converged Gauss–Newton
+    SQP is run instead, so the iteration starts from a KKT point. Times of the
+    last call: :attr:`feedback_time`, :attr:`preparation_time` [s].
+    """
+
+    name = "rti"
+
+    def __init__(self, ocp: OCP) -> None:
+        from .sqp import CondensedQP, SQPOptions
+
+        self.ocp = ocp
+        opts = dict(ocp.config.solver_options or {})
+        self.options = SQPOptions.from_mapping(opts, self.name)
+        if self.options.hessian != "gauss-newton":
+            raise ConfigurationError(
+                f"solver 'rti' supports hessian='gauss-newton' only, got {self.options.hessian!r}"
+            )
+        self.qp = CondensedQP(
+            ocp,
+            "gauss-newton",
+            regularization=self.options.regularization,
+            sensitivities=True,
+            compile=self.options.compile,
+        )
+        self._init = SQPBackend(ocp, condensed=self.qp)  # converged GN-SQP on the same compiled functions
+        q, o = self.qp, self.qp.o
+        po = q.prep.outputs
+        n_p, n_u, n_A, n_w = ocp.layout.size, q.n_u, q.n_A, q.n_w
+        self._dg = po[o["dg_dp"]].reshape(n_p, n_u).T
+        self._dlb = po[o["dlbA_dp"]].reshape(n_p, n_A).T
+        self._dub = po[o["dubA_dp"]].reshape(n_p, n_A).T
+        self._dm = po[o["dm_dp"]].reshape(n_p, n_w).T
+        self._m = po[o["m"]]
+        self._g0 = np.zeros(n_u)
+        self._lb0 = np.zeros(n_A)
+        self._ub0 = np.zeros(n_A)
+        self._m0 = np.zeros(n_w)
+        self._p_prep = np.zeros(n_p)
+        self._dp = np.zeros(n_p)
+        self._prepared = False
+        self._heading = ocp.layout.x0.start + 2
+        N = ocp.config.horizon
+        stride = NX + NU
+        # shift of the stage-wise w by one stage: (x_k, u_k) <- (x_{k+1}, u_{k+1}); x_{N-1} <- x_N,
+        # u_{N-1} kept, x_N repeated (its defect is corrected by the next QP)
+        shift = np.arange(stride * N + NX)
+        shift[: stride * (N - 1)] += stride
+        shift[stride * (N - 1) : stride * (N - 1) + NX] = np.arange(stride * N, stride * N + NX)
+        self._shift_w = shift
+        self._x0_slice = ocp.layout.x0
+        self._u0 = ocp.u_index[0]
+        self.feedback_time = math.nan
+        self.preparation_time = math.nan
+
+    @property
+    def compile_report(self) -> Any:
+        """:class:`~kitempfc.codegen.CompileReport` of the RTI functions."""
+        return self.qp.report
+
+    def prepare(self, w: NDArray[np.float64], p: NDArray[np.float64]) -> None:
+        """Linearise and condense at ``(w, p)`` (preparation phase)."""
+        q = self.qp
+        q.w[:] = w
+        q.p[:] = p
+        q.prep.eval()
+        self._g0[:] = q.gvec
+        self._lb0[:] = q.lbA
+        self._ub0[:] = q.ubA
+        self._m0[:] = self._m
+        self._p_prep[:] = p
+        self._prepared = True
+
+    def feedback(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase)."""
+        q = self.qp
+        dp = self._dp
+        np.subtract(p, self._p_prep, out=dp)
+        h = dp[self._heading]
+        dp[self._heading] = h - 2.0 * math.pi * round(h / (2.0 * math.pi))  # heading on the prepared branch
+        np.add(self._g0, self._dg @ dp, out=q.gvec)
+        np.add(self._lb0, self._dlb @ dp, out=q.lbA)
+        np.add(self._ub0, self._dub @ dp, out=q.ubA)
+        q.qp.eval()
+        return q.w[self._u0] + q.qp_x[:NU]
+
+    def solve(
+        self,
+        w0: NDArray[np.float64],
+        p: NDArray[np.float64],
+        lam_x0: NDArray[np.float64] | None,
+        lam_g0: NDArray[np.float64] | None,
+    ) -> BackendResult:
+        q = self.qp
+        if lam_x0 is None or lam_g0 is None or not self._prepared:
+            res = self._init.solve(w0, p, lam_x0, lam_g0)
+            self.feedback_time = math.nan
+            t0 = time.perf_counter()
+            self._prepare_next(res.w, p)
+            self.preparation_time = time.perf_counter() - t0
+            return res
+        t0 = time.perf_counter()
+        self.feedback(p)
+        t1 = time.perf_counter()
+        ok = math.isfinite(q.qp_cost[0])
+        # expansion of the full step (m corrected for dp as well), then the next preparation
+        np.add(self._m0, self._dm @ self._dp, out=self._m)
+        q.expand.eval()
+        w = q.w_new.copy()
+        w[self._x0_slice] = p[self._x0_slice]
+        res = BackendResult(
+            w=w,
+            lam_x=q.lam_x_new.copy(),
+            lam_g=q.lam_g_new.copy(),
+            cost=math.nan,
+            success=ok,
+            status="rti" if ok else "rti-qp-failed",
+            iterations=1,
+        )
+        if ok:
+            self._prepare_next(w, p)
+        else:
+            self._prepared = False
+        t2 = time.perf_counter()
+        self.feedback_time = t1 - t0
+        self.preparation_time = t2 - t1
+        return res
+
+    def _prepare_next(self, w: NDArray[np.float64], p: NDArray[np.float64]) -> None:
+        ws = w[self._shift_w]
+        x0 = self._x0_slice
+        p_next = p.copy()
+        p_next[x0] = ws[0:NX]  # predicted state at the next sample
+        self.prepare(ws, p_next)
+
+
 #: Registry: solver name -> factory ``(ocp) -> Backend``.
-BACKENDS: dict[str, Callable[[OCP], Backend]] = {"ipopt": IpoptBackend, "sqp": SQPBackend}
+BACKENDS: dict[str, Callable[[OCP], Backend]] = {"ipopt": IpoptBackend, "sqp": SQPBackend, "rti": RTIBackend}
 
 
 def make_backend(ocp: OCP) -> Backend:

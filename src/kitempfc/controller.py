@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
 from .backends import BackendResult, make_backend
+from .codegen import BufferedFunction
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, speed, wrap_angle
 from .paths import Path
@@ -177,6 +178,11 @@ class MPFController:
         self._path = path
         self.ocp = OCP(self.config, path.family)
         self.backend = make_backend(self.ocp)
+        # Buffered evaluation of the small OCP functions used every step (a plain CasADi call
+        # from Python costs 20-50 us of argument conversion; see kitempfc.codegen).
+        self._f_terminal = BufferedFunction(self.ocp.f_terminal)
+        self._f_error = BufferedFunction(self.ocp.f_error)
+        self._f_discrete = BufferedFunction(self.ocp.f_discrete)
         self.fallback_policy = fallback
         self._Qe = np.asarray(self.config.Q_e)
         self._tau: float | None = None
@@ -272,7 +278,7 @@ class MPFController:
         X, U = self.ocp.unpack(sol.w)
         success = sol.success
         if np.all(np.isfinite(sol.w)):
-            c6d, c6e = (float(c) for c in self.ocp.f_terminal(X[-1], U[-1], p))
+            c6d, c6e = (float(c[0]) for c in self._f_terminal(X[-1], U[-1], p))
         else:
             c6d, c6e = math.nan, math.nan
 
@@ -283,7 +289,7 @@ class MPFController:
         else:
             u, fallback = self._fallback_input(qv, tau0, wv, L, z, s0)
         u = self._clip(u)
-        e0 = np.asarray(self.ocp.f_error(x0, p)[0], dtype=float).reshape(-1)
+        e0 = self._f_error(x0, p)[0]
         self._tau = tau0 + self.config.dt * float(u[0])
         return StepResult(
             u=u,
@@ -347,7 +353,7 @@ class MPFController:
             U = plan.U[idx_u].copy()
             for k in range(N + 1 - shift, N + 1):  # propagate the repeated tail
                 if k >= 1:
-                    X[k] = np.asarray(self.ocp.f_discrete(X[k - 1], U[min(k - 1, N - 1)], p)).reshape(-1)
+                    X[k] = self._f_discrete(X[k - 1], U[min(k - 1, N - 1)], p)[0]
             # keep the heading guess on the same branch as the measurement
             X[:, 2] -= 2 * np.pi * np.round((X[0, 2] - x0[2]) / (2 * np.pi))
             X[0] = x0
@@ -379,7 +385,7 @@ class MPFController:
             u_tau = u_nom if kind == "nominal-rate" else 0.0
             U = np.tile(np.array([u_tau, 0.0]), (N, 1))
             for k in range(N):
-                X[k + 1] = np.asarray(self.ocp.f_discrete(X[k], U[k], p)).reshape(-1)
+                X[k + 1] = self._f_discrete(X[k], U[k], p)[0]
         X[:, 0] = np.clip(X[:, 0], 0.0, self.ocp.ubw[self.ocp.x_index[-1, 0]])
         lim = self.ocp.ubw[self.ocp.x_index[-1, 1]]
         X[:, 1] = np.clip(X[:, 1], -lim, lim)

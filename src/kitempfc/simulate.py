@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
+from .codegen import BufferedFunction, compile_functions
 from .controller import MPFController, StepResult
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, dynamics, speed
@@ -62,14 +63,26 @@ class Plant:
             k4 = rhs(xk + h * k3)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         self._step = ca.Function("plant_step", [x, u, wind, z, dt], [xk])
+        # Compiled (cached, see kitempfc.codegen; interpreted without a C compiler) and called
+        # through a buffer: a plain CasADi call from Python costs 20-50 us per sample.
+        (fast,), _ = compile_functions([self._step], "kmpfc_plant", mode="auto")
+        self._fast = BufferedFunction(fast)
 
     def step(
         self, q: ArrayLike, u_gamma: float, *, wind: ArrayLike, tether_length: float, reel_rate: float, dt: float
     ) -> tuple[NDArray[np.float64], float]:
         """Advance ``(q, L)`` by ``dt`` with the inputs held; returns ``(q_next, L_next)``."""
-        x = np.concatenate([np.asarray(q, dtype=float).reshape(3), [tether_length]])
-        out = np.asarray(self._step(x, u_gamma, np.asarray(wind, dtype=float), reel_rate, dt), dtype=float).reshape(-1)
-        return out[:3], float(out[3])
+        f = self._fast
+        x_in, u_in, w_in, z_in, dt_in = f.inputs
+        x_in[:3] = q
+        x_in[3] = tether_length
+        u_in[0] = u_gamma
+        w_in[:] = wind
+        z_in[0] = reel_rate
+        dt_in[0] = dt
+        f.eval()
+        out = f.outputs[0]
+        return out[:3].copy(), float(out[3])
 
 
 @dataclass(frozen=True)

@@ -72,7 +72,7 @@ class SQPOptions:
         KKT tolerance (infinity norm of stationarity, primal infeasibility and
         complementarity), > 0. Default 1e-8.
     max_iter : int
-        SQP iterations before falling back, >= 1. Default 25.
+        SQP iterations before falling back, >= 1. Default 60.
     fallback : {"ipopt", "none"}
         What to do when the SQP does not converge.
     compile : {"auto", "always", "never"}
@@ -83,7 +83,7 @@ class SQPOptions:
 
     hessian: Hessian = "gauss-newton"
     tol: float = 1e-8
-    max_iter: int = 25
+    max_iter: int = 60
     fallback: Literal["ipopt", "none"] = "ipopt"
     compile: CompileMode = "auto"
     regularization: float = 1e-10
@@ -159,7 +159,7 @@ class CondensedQP:
     ----------
     prep : BufferedFunction
         Inputs ``(w, p, lam_g, lam_x)``; outputs ``(H, g, A, lbA, ubA, lbU, ubU,
-        M, m, HM, hm, Jt, Ablk, f, kkt[, dg/dp, dlbA/dp, dubA/dp])`` (dense, column-major).
+        M, m, HM, hm, Jt, Ablk, f, kkt[, dg/dp, dlbA/dp, dubA/dp, dm/dp])`` (dense, column-major).
     qp : BufferedFunction
         DAQP ``conic`` whose ``h, g, a, lba, uba, lbx, ubx`` are the prep outputs.
     expand : BufferedFunction
@@ -179,6 +179,7 @@ class CondensedQP:
     ) -> None:
         ocp = _sx_ocp(ocp)
         self.ocp = ocp
+        self.hessian = hessian
         cfg = ocp.config
         N = cfg.horizon
         n_w, n_g = ocp.n_w, ocp.n_g
@@ -279,8 +280,13 @@ class CondensedQP:
         outs = [_dense(Hc), _dense(gc), Ac, lbA_e, ubA_e, lbU, ubU, M, m, HM, hm, _dense(Jt), Ablk, J, kkt]
         names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk", "f", "kkt"]
         if sensitivities:
-            outs += [_dense(ca.jacobian(gc, p)), _dense(ca.jacobian(lbA_e, p)), _dense(ca.jacobian(ubA_e, p))]
-            names += ["dg_dp", "dlbA_dp", "dubA_dp"]
+            outs += [
+                _dense(ca.jacobian(gc, p)),
+                _dense(ca.jacobian(lbA_e, p)),
+                _dense(ca.jacobian(ubA_e, p)),
+                _dense(ca.jacobian(m, p)),
+            ]
+            names += ["dg_dp", "dlbA_dp", "dubA_dp", "dm_dp"]
         tag = "gn" if hessian != "exact" else "ex"
         prep_f = ca.Function(f"kmpfc_prep_{tag}", [w, p, lam_g, lam_x], outs, ["w", "p", "lam_g", "lam_x"], names)
 
@@ -397,15 +403,16 @@ class CondensedQP:
         except np.linalg.LinAlgError:
             pass
         lam_rows = np.concatenate([self.lam_x[self.b_rows], self.lam_g[self.t_rows]])
-        active = np.nonzero(lam_rows != 0.0)[0]
+        active = np.nonzero(np.abs(lam_rows) > 1e-5 * float(np.max(np.abs(lam_rows))))[0]
         if active.size:
             A = self.A[active]
             b = np.where(lam_rows[active] > 0, self.ubA[active], self.lbA[active])
             scale = max(1.0, float(np.max(np.abs(np.diag(H)))))
             rho = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
             H0 = H.copy()
-            for _ in range(4):
-                Ht = H0 + rho * (A.T @ A)
+            AtA = A.T @ A
+            for _ in range(10):
+                Ht = H0 + rho * AtA
                 try:
                     np.linalg.cholesky(Ht)
                 except np.linalg.LinAlgError:
@@ -413,8 +420,10 @@ class CondensedQP:
                     continue
                 H[:] = Ht
                 self.gvec -= rho * (A.T @ b)
+                self.last_convexify = "augmented"
                 return True
         lam, V = np.linalg.eigh(H)
         floor = 1e-6 * max(1.0, float(np.max(np.abs(lam))))
         H[:] = (V * np.maximum(lam, floor)) @ V.T
+        self.last_convexify = "clipped"
         return True
