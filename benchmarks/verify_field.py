@@ -169,7 +169,7 @@ def verify(
                 rep.failures.append(f"{tag}: KKT residual {kkt:.3g}")
             J = float(res.objective[i])
             scale = max(1.0, abs(J))
-            if np.isfinite(scan[i]) and J > scan[i] + TOL_AGREE * scale:
+            if np.isfinite(scan[i]) and scan[i] + TOL_AGREE * scale < J:
                 rep.failures.append(f"{tag}: closed form J={J:.10g} worse than the scan {scan[i]:.10g}")
             if not ref_ok[i]:
                 rep.nlp_missed += 1

@@ -52,12 +52,12 @@ __all__ = [
     "CASES",
     "FieldProblem",
     "FieldResult",
+    "ReferenceSolution",
     "convergence_field",
+    "ellipse_scan",
     "field_heading",
     "field_problem",
     "metric",
-    "ReferenceSolution",
-    "ellipse_scan",
     "printed_proposition8",
     "reference_solution",
     "solve_field_problem",
@@ -446,7 +446,7 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
         cand_w.append(w_l0[:, j])
         cand_mu.append(mu_l0[:, j])
         cand_case.append(0)
-    w_bd, exists_bd, s_req = _boundary_candidates(sc)
+    w_bd, _, s_req = _boundary_candidates(sc)
     for j in range(2):
         cand_w.append(w_bd[:, j])
         cand_mu.append(np.full(K, np.nan))
@@ -806,7 +806,7 @@ def _nlp_solver() -> Any:
         c, s2 = p[12], p[13]
         f = 0.5 * ca.dot(w, ca.mtimes(P, w)) + 0.5 * ca.dot(w, w) - ca.dot(h, w)
         gc = ca.vertcat(ca.dot(g, w) + c, ca.dot(w, ca.mtimes(H, w)) - s2)
-        opts = {
+        opts: dict[str, Any] = {
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "ipopt.tol": 1e-13,
@@ -853,9 +853,9 @@ def reference_solution(pb: FieldProblem, *, starts: int = 8, feas_tol: float = 1
             ineq = max(float(g[k] @ w + c[k]), 0.0) / (np.linalg.norm(g[k]) * np.linalg.norm(w) + c[k] + 1e-300)
             viol = max(eq, ineq)
             J = 0.5 * w @ P[k] @ w + 0.5 * w @ w - h[k] @ w + const[k]
-            if viol <= feas_tol:
-                if not (J >= J_best[k]):  # also true when J_best is NaN
-                    J_best[k], w_best[k] = J, w
+            better = bool(np.isnan(J_best[k]) or J_best[k] > J)
+            if viol <= feas_tol and better:
+                J_best[k], w_best[k] = J, w
             viol_best[k] = min(viol_best[k], viol)
     feasible = np.isfinite(J_best)
     return ReferenceSolution(w=w_best, objective=J_best, feasible=feasible, violation=viol_best)

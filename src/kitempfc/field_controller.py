@@ -57,7 +57,7 @@ from . import _validate as val
 from .controller import StepResult
 from .errors import ConfigurationError
 from .field import FieldResult, convergence_field
-from .model import KiteParameters, check_state, dynamics, speed, wrap_angle
+from .model import KiteParameters, check_state, dynamics, wrap_angle
 from .paths import Path, path_error
 from .problem import MPFCConfig
 
@@ -193,7 +193,15 @@ class FieldController:
         z = val.finite("reel_rate", reel_rate, unit="m/s")
         t_star = self.project(qv, t, path=pth)
         fr = convergence_field(
-            qv, t_star, pth, kite=self.kite, wind=wv, tether_length=L, reel_rate=z, Q=self._Q, Q_f=self._Qf
+            qv,
+            t_star,
+            pth,
+            kite=self.kite,
+            wind=wv,
+            tether_length=L,
+            reel_rate=z,
+            Q=tuple(self._Q),
+            Q_f=tuple(self._Qf),
         )
         if fr.exists:
             w, v, mode = fr.w, fr.v, "field"
@@ -316,8 +324,8 @@ class FieldController:
         den = float(g @ Hg)
         if not den > 0:
             return np.full(2, np.nan), np.full(3, np.nan)
-        w = -abs(float(fr.speed)) * Hg / math.sqrt(den)
-        return w, F @ w
+        w = np.asarray(-abs(float(fr.speed)) * Hg / math.sqrt(den), dtype=float)
+        return w, np.asarray(F @ w, dtype=float)
 
     def _nominal_rate(self, fr: FieldResult, theta: float) -> float:
         m = fr.tangent

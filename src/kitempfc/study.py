@@ -671,7 +671,7 @@ def _parse_grid(text: str) -> tuple[int, int, int]:
         parts = ()
     if len(parts) != 3 or min(parts) < 1:
         raise ConfigurationError(f"--grid must look like 6x5x5 (three integers >= 1), got {text!r}")
-    return parts  # type: ignore[return-value]
+    return (parts[0], parts[1], parts[2])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -693,7 +693,7 @@ def run(args: argparse.Namespace) -> int:
     order = {"terminal": 0, "penalty-only": 1, "vector-field": 2}
     tasks = [
         (i, tuple(q), c, float(args.duration), float(args.threshold))
-        for c in sorted(names, key=order.get)
+        for c in sorted(names, key=lambda n: order[n])
         for i, q in enumerate(q0s)
     ]
     t0 = time.perf_counter()
@@ -726,11 +726,13 @@ def run(args: argparse.Namespace) -> int:
             "| k_gamma | rate bound holds [% of samples] | max (dV/dt + 1/2||e||_Q^2) | min integrated margin "
             "| max heading mismatch [rad] | V_T(0) | V_T(end) |\n|---|---|---|---|---|---|---|\n"
         )
-        for r in p6_runs:
-            scale = 1e-9 * max(1.0, float(np.max(np.abs(r.bound))))
+        for p6 in p6_runs:
+            scale = 1e-9 * max(1.0, float(np.max(np.abs(p6.bound))))
+            holds = 100 * np.mean(p6.rate <= p6.bound + scale)
             fh.write(
-                f"| {r.heading_gain:g} | {100 * np.mean(r.rate <= r.bound + scale):.1f} | {np.max(r.rate - r.bound):.3g} "
-                f"| {np.min(r.integral_margin):.3g} | {np.max(r.heading_mismatch):.3g} | {r.V[0]:.4g} | {r.V[-1]:.3g} |\n"
+                f"| {p6.heading_gain:g} | {holds:.1f} | {np.max(p6.rate - p6.bound):.3g} "
+                f"| {np.min(p6.integral_margin):.3g} | {np.max(p6.heading_mismatch):.3g} "
+                f"| {p6.V[0]:.4g} | {p6.V[-1]:.3g} |\n"
             )
         fh.write(f"\nWall time {elapsed:.0f} s with {args.jobs} worker(s).\n")
     return 0
