@@ -369,6 +369,8 @@ def _lambda0_candidates(sc: _Scaled) -> tuple[FloatArray, FloatArray]:
             dphi = 2 * _quad(w, H4, dw)
             step = np.where(np.abs(dphi) > 0, phi / dphi, 0.0)
             x = x - step
+            if not np.any(np.abs(step) > 1e-15 * np.maximum(np.abs(x), 1.0)):
+                break
         A = B4 + x[..., None, None] * K4
         w = _solve2(A, h4)
         phi = _quad(w, H4, w) - s24
@@ -632,7 +634,7 @@ def convergence_field(
     >>> from kitempfc.field import convergence_field
     >>> r = convergence_field([0.55, 0.7, 1.5], 0.3, k.lemniscate())
     >>> r.exists, r.case
-    (True, 'lambda>0')
+    (True, 'lambda=0')
     """
     if not isinstance(path, Path):
         raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")

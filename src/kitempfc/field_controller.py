@@ -247,7 +247,7 @@ class FieldController:
             step = -d1[1] / d2 if d2 > 0 else -d1[1] / max(float(np.sum(self._Qf * smp.m[1] ** 2)), 1e-12)
             step = float(np.clip(step, -0.1, 0.1))
             t = min(max(t + step, lo), hi)
-            if abs(step) < 1e-12:
+            if abs(step) < 1e-10:
                 break
         return t
 
