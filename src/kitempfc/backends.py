@@ -22,7 +22,16 @@ from ._casadi import SUCCESS_STATUSES, make_nlpsol
 from .errors import ConfigurationError, SolverError
 from .problem import NU, NX, OCP, default_solver_options
 
-__all__ = ["BACKENDS", "Backend", "BackendResult", "IpoptBackend", "RTIBackend", "SQPBackend", "make_backend"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BackendResult",
+    "IpoptBackend",
+    "RTIBackend",
+    "SQPBackend",
+    "auto_backend",
+    "make_backend",
+]
 
 
 @dataclass(frozen=True)
@@ -397,8 +406,25 @@ class RTIBackend:
         self.prepare(ws, p_next)
 
 
+def auto_backend(ocp: OCP) -> Backend:
+    """The default back end (``solver="auto"``).
+
+    :class:`SQPBackend` (converged, fast), unless ``solver_options`` contains
+    IPOPT options (``"ipopt.*"`` keys), which select :class:`IpoptBackend`.
+    """
+    opts = ocp.config.solver_options or {}
+    if any(str(k).startswith("ipopt.") for k in opts):
+        return IpoptBackend(ocp)
+    return SQPBackend(ocp)
+
+
 #: Registry: solver name -> factory ``(ocp) -> Backend``.
-BACKENDS: dict[str, Callable[[OCP], Backend]] = {"ipopt": IpoptBackend, "sqp": SQPBackend, "rti": RTIBackend}
+BACKENDS: dict[str, Callable[[OCP], Backend]] = {
+    "auto": auto_backend,
+    "ipopt": IpoptBackend,
+    "sqp": SQPBackend,
+    "rti": RTIBackend,
+}
 
 
 def make_backend(ocp: OCP) -> Backend:

@@ -101,7 +101,11 @@ class MPFCConfig:
     graph : {"SX", "MX"}
         CasADi expression graph used for the NLP.
     solver : str
-        NLP solver plug-in (``"ipopt"``).
+        Solver back end, a key of :data:`kitempfc.backends.BACKENDS`: ``"sqp"``
+        (condensed SQP, compiled, converged to a KKT tolerance, IPOPT fallback),
+        ``"rti"`` (real-time iteration, an approximation), ``"ipopt"``. The default
+        ``"auto"`` is ``"sqp"``, or ``"ipopt"`` when ``solver_options`` holds
+        ``"ipopt.*"`` keys (see ``docs/performance.md``).
     solver_options : mapping, optional
         Options passed to the plug-in, merged over the defaults of
         :func:`default_solver_options`. Keys are validated by CasADi when the
@@ -128,7 +132,7 @@ class MPFCConfig:
     rk4_steps: int = 1
     state_margin: float = 1e-3
     graph: Graph = "SX"
-    solver: str = "ipopt"
+    solver: str = "auto"  # fast default, see kitempfc.backends.auto_backend
     solver_options: Mapping[str, Any] | None = None
     warm_start: bool = True
     cold_start: tuple[str, ...] = ("nominal-rate", "zero-rate", "reference")

@@ -262,17 +262,25 @@ class CondensedQP:
         )
         # complementarity: positive multipliers pair with the upper bound, negative with the lower
         ineq = [i for i in range(n_g) if ocp.lbg[i] != ocp.ubg[i]]
-        comp_g = ca.mmax(
-            ca.fabs(
-                ca.fmax(lam_g[ineq], 0) * ca.fmin(ubg_c[ineq] - g[ineq], _BIG)
-                + ca.fmin(lam_g[ineq], 0) * ca.fmin(g[ineq] - lbg_c[ineq], _BIG)
+        comp_g = (
+            ca.SX(0.0)
+            if not ineq
+            else ca.mmax(
+                ca.fabs(
+                    ca.fmax(lam_g[ineq], 0) * ca.fmin(ubg_c[ineq] - g[ineq], _BIG)
+                    + ca.fmin(lam_g[ineq], 0) * ca.fmin(g[ineq] - lbg_c[ineq], _BIG)
+                )
             )
         )
         bounded = [i for i in range(n_w) if math.isfinite(lbw[i]) or math.isfinite(ubw[i])]
-        comp_x = ca.mmax(
-            ca.fabs(
-                ca.fmax(lam_x[bounded], 0) * (ubw_c[bounded] - w[bounded])
-                + ca.fmin(lam_x[bounded], 0) * (w[bounded] - lbw_c[bounded])
+        comp_x = (
+            ca.SX(0.0)
+            if not bounded
+            else ca.mmax(
+                ca.fabs(
+                    ca.fmax(lam_x[bounded], 0) * (ubw_c[bounded] - w[bounded])
+                    + ca.fmin(lam_x[bounded], 0) * (w[bounded] - lbw_c[bounded])
+                )
             )
         )
         kkt = ca.vertcat(stat, prim, ca.fmax(comp_g, comp_x))
