@@ -479,7 +479,7 @@ def plot_field_existence(
     ax.contourf(em.phi, em.theta, em.exists.astype(float), levels=[-0.5, 0.5, 1.5], colors=["#f4c7c3", "#cfe8cf"])
     ax.contour(em.phi, em.theta, em.V, levels=[em.alpha], colors="k", linewidths=1.5)
     g = pth.grid(400)
-    ax.plot(g.q[:, 1], g.q[:, 0], "b-", lw=1, label="path")
+    ax.plot(np.append(g.q[:, 1], g.q[0, 1]), np.append(g.q[:, 0], g.q[0, 0]), "b-", lw=1, label="path")
     ref = pth.sample(np.array([tau])).q[0]
     ax.plot(ref[1], ref[0], "bo", label=f"q_ref(tau = {tau:g})")
     ax.plot([], [], color="#cfe8cf", lw=8, label="S: field exists")
@@ -661,6 +661,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(CONTROLLERS),
         help=f"comma-separated subset of {','.join(CONTROLLERS)}",
     )
+    parser.add_argument(
+        "--prop6-duration", type=float, default=3.0, help="length of the Proposition 6 runs [s] (default 3)"
+    )
+    parser.add_argument("--map-points", type=int, default=200, help="grid points per axis of the field map (200)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -679,9 +683,13 @@ def run(args: argparse.Namespace) -> int:
     if args.quick:
         args.grid = "2x2x2"
         args.duration = min(args.duration, 5.0)
+        args.prop6_duration = min(args.prop6_duration, 0.5)
+        args.map_points = min(args.map_points, 60)
     grid = _parse_grid(args.grid)
-    if not args.duration > 0 or not args.threshold > 0 or args.jobs < 1:
-        raise ConfigurationError("--duration and --threshold must be > 0 and --jobs >= 1")
+    if not args.duration > 0 or not args.threshold > 0 or not args.prop6_duration > 0:
+        raise ConfigurationError("--duration, --threshold and --prop6-duration must be > 0")
+    if args.jobs < 1 or args.map_points < 2:
+        raise ConfigurationError("--jobs must be >= 1 and --map-points >= 2")
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in names if c not in CONTROLLERS]
     if bad or not names:
@@ -713,9 +721,8 @@ def run(args: argparse.Namespace) -> int:
     summary, paired = summarize(rows, args.duration)
     _write_outputs(args.out, rows, summary, paired, args)
     _plot_distributions(args.out, rows, args.duration)
-    plot_field_existence(os.path.join(args.out, "field_existence.png"), path, n=60 if args.quick else 200)
-    p6_dur = 1.0 if args.quick else 3.0
-    p6_runs = [proposition6_run(path=path, duration=p6_dur, heading_gain=k) for k in (0.0, 40.0)]
+    plot_field_existence(os.path.join(args.out, "field_existence.png"), path, n=args.map_points)
+    p6_runs = [proposition6_run(path=path, duration=args.prop6_duration, heading_gain=k) for k in (0.0, 40.0)]
     plot_proposition6(os.path.join(args.out, "proposition6.png"), p6_runs)
     elapsed = time.perf_counter() - t0
     with open(os.path.join(args.out, "study.md"), "a") as fh:

@@ -1,0 +1,119 @@
+"""The terminal-constraint study: metrics, grid, summary/verdict and a tiny end-to-end run."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from kitempfc.errors import ConfigurationError
+from kitempfc.study import (
+    add_arguments,
+    convergence_time,
+    existence_map,
+    initial_states,
+    run,
+    run_one,
+    summarize,
+    verdict,
+)
+
+
+def test_convergence_time_definition():
+    t = np.arange(10) * 0.1
+    err = np.array([0.5, 0.2, 0.005, 0.02, 0.009, 0.008, 0.001, 0.002, 0.001, 0.0])
+    assert convergence_time(t, err, 0.01) == pytest.approx(0.4)
+    assert convergence_time(t, np.full(10, 0.001), 0.01) == 0.0
+    assert math.isinf(convergence_time(t, np.append(np.zeros(9), 0.5), 0.01))
+
+
+def test_initial_states_grid_is_seeded():
+    a = initial_states((3, 4, 5), seed=1)
+    b = initial_states((3, 4, 5), seed=1)
+    c = initial_states((3, 4, 5), seed=2)
+    assert a.shape == (60, 3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert np.all((a[:, 0] > 0) & (a[:, 0] < math.pi / 2) & (np.abs(a[:, 1]) < math.pi / 2))
+    assert np.all(np.abs(a[:, 2]) <= math.pi)
+
+
+def _row(i, name, tc):
+    return {
+        "run": i,
+        "controller": name,
+        "t_conv": tc,
+        "rms_after": 0.001,
+        "failed_steps": 0,
+        "left_Q": 0,
+        "solve_mean": 0.01,
+        "solve_p95": 0.02,
+        "heading_error0": 0.5 * i,
+        "distance0": 0.1 * i,
+    }
+
+
+def test_summary_and_verdict_on_synthetic_rows():
+    rows = []
+    for i in range(12):
+        rows.append(_row(i, "terminal", 2.0 + 0.01 * i))
+        rows.append(_row(i, "penalty-only", 4.0 + 0.02 * i if i < 11 else math.inf))
+    summary, paired = summarize(rows, duration=20.0)
+    by = {s["controller"]: s for s in summary}
+    assert by["terminal"]["converged"] == 12 and by["penalty-only"]["converged"] == 11
+    assert paired["faster"] == 12 and paired["only_terminal_converged"] == 1
+    assert paired["median_diff"] < -1.9
+    assert verdict(paired, summary).startswith("The claim holds")
+    rows_eq = [_row(i, n, 3.0) for i in range(12) for n in ("terminal", "penalty-only")]
+    s2, p2 = summarize(rows_eq, duration=20.0)
+    assert p2["equal"] == 12
+    assert "not supported" in verdict(p2, s2)
+
+
+def test_existence_map_contains_the_reference_point():
+    em = existence_map(n=41, half_width=0.3)
+    i, j = np.unravel_index(np.argmin(em.V), em.V.shape)
+    assert em.exists[i, j]
+    assert em.alpha > 0
+    inside = np.less(em.V, em.alpha)
+    assert np.all(em.exists[inside])
+
+
+def test_run_one_vector_field():
+    row = run_one((0, (0.45, -0.3, 2.0), "vector-field", 6.0, 0.01))
+    assert row["left_Q"] == 0 and math.isfinite(row["t_conv"]) and row["failed_steps"] == 0
+
+
+def test_study_end_to_end_tiny(tmp_path):
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    argv = ["--out", str(tmp_path), "--grid", "1x1x1", "--duration", "1", "--jobs", "1", "--no-progress"]
+    argv += ["--prop6-duration", "0.2", "--map-points", "30"]
+    args = ap.parse_args(argv)
+    args.controllers = "penalty-only,vector-field"
+    assert run(args) == 0
+    for name in (
+        "study_runs.csv",
+        "study_summary.csv",
+        "study.md",
+        "study_distributions.png",
+        "field_existence.png",
+        "proposition6.png",
+    ):
+        assert (tmp_path / name).stat().st_size > 0
+    with open(tmp_path / "study_runs.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["controller"] for r in rows} == {"penalty-only", "vector-field"}
+    assert "## Verdict" in (tmp_path / "study.md").read_text()
+
+
+def test_study_rejects_bad_arguments(tmp_path):
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    with pytest.raises(ConfigurationError):
+        run(ap.parse_args(["--out", str(tmp_path), "--grid", "2x2"]))
+    with pytest.raises(ConfigurationError):
+        run(ap.parse_args(["--out", str(tmp_path), "--controllers", "nonsense"]))
