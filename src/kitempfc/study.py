@@ -374,9 +374,10 @@ def _plot_distributions(out: str, rows: list[dict[str, Any]], duration: float) -
         tc = np.array([r["t_conv"] for r in rows if r["controller"] == name], dtype=float)
         if tc.size == 0:
             continue
-        x = np.sort(np.where(np.isfinite(tc), tc, np.inf))
-        y = np.arange(1, x.size + 1) / x.size
-        axes[0].step(np.minimum(x, duration * 1.05), y, where="post", label=name, color=colors[name])
+        x = np.concatenate([[0.0], np.sort(np.where(np.isfinite(tc), tc, np.inf))])
+        y = np.arange(x.size) / (x.size - 1)
+        style = {"terminal": "-", "penalty-only": "--", "vector-field": ":"}[name]
+        axes[0].step(np.minimum(x, duration * 1.05), y, where="post", label=name, color=colors[name], ls=style, lw=1.6)
         axes[1].hist(tc[np.isfinite(tc)], bins=30, range=(0, duration), alpha=0.5, label=name, color=colors[name])
     axes[0].set(xlabel="convergence time [s]", ylabel="fraction of runs converged", xlim=(0, duration * 1.05))
     axes[0].set_title("ECDF of the convergence time")
