@@ -118,27 +118,33 @@ def initial_states(
 _WORKER: dict[str, Any] = {}
 
 
-def _controller(name: str) -> Any:
-    if name not in _WORKER:
+def _controller(name: str, horizon: int = 10) -> Any:
+    key = f"{name}/N={horizon}"
+    if key not in _WORKER:
         from .controller import MPFController
 
         path = lemniscate()
+        base = MPFCConfig(horizon=horizon)
         if name == "terminal":
-            _WORKER[name] = MPFController(path, config=MPFCConfig())
+            _WORKER[key] = MPFController(path, config=base)
         elif name == "penalty-only":
-            _WORKER[name] = MPFController(path, config=MPFCConfig(terminal_decrease=False, terminal_progress=False))
+            _WORKER[key] = MPFController(path, config=base.replace(terminal_decrease=False, terminal_progress=False))
         elif name == "vector-field":
-            _WORKER[name] = FieldController(path)
+            _WORKER[key] = FieldController(path, config=base)
         else:
             raise ConfigurationError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
         _WORKER["path"] = path
-    return _WORKER[name]
+    return _WORKER[key]
 
 
-def run_one(task: tuple[int, Sequence[float], str, float, float]) -> dict[str, Any]:
-    """Simulate one (initial state, controller) pair; returns a row of metrics."""
-    idx, q0, name, duration, threshold = task
-    ctrl = _controller(name)
+def run_one(task: tuple[Any, ...]) -> dict[str, Any]:
+    """Simulate one (initial state, controller) pair; returns a row of metrics.
+
+    ``task = (index, q0, controller, duration, threshold[, horizon])``.
+    """
+    idx, q0, name, duration, threshold = task[:5]
+    horizon = int(task[5]) if len(task) > 5 else 10
+    ctrl = _controller(name, horizon)
     path: Path = _WORKER["path"]
     q0a = np.asarray(q0, dtype=float)
     row: dict[str, Any] = {
@@ -159,6 +165,7 @@ def run_one(task: tuple[int, Sequence[float], str, float, float]) -> dict[str, A
             left_Q=1,
             t_conv=math.inf,
             failed_steps=-1,
+            infeasible_steps=-1,
             fallback_steps=-1,
             rms_after=math.nan,
             final_error=math.nan,
@@ -176,6 +183,7 @@ def run_one(task: tuple[int, Sequence[float], str, float, float]) -> dict[str, A
         left_Q=0,
         t_conv=tc,
         failed_steps=int(np.sum(~res.success)),
+        infeasible_steps=int(sum(1 for st in res.status if "nfeasible" in st)),
         fallback_steps=int(sum(1 for f in res.fallback if f)),
         rms_after=float(np.sqrt(np.mean(after**2))) if after.size else math.nan,
         final_error=float(pe[-1]),
@@ -208,6 +216,7 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
         conv = np.isfinite(tc)
         rms = np.array([x["rms_after"] for x in r], dtype=float)
         fs = np.array([max(x["failed_steps"], 0) for x in r])
+        inf_steps = np.array([max(x.get("infeasible_steps", 0), 0) for x in r])
         sm = np.array([x["solve_mean"] for x in r], dtype=float)
         sp = np.array([x["solve_p95"] for x in r], dtype=float)
         summary.append(
@@ -222,6 +231,7 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
                 "t_conv_max": float(np.max(tc[conv])) if conv.any() else math.nan,
                 "runs_with_failed_steps": int(np.sum(fs > 0)),
                 "failed_steps_total": int(fs.sum()),
+                "infeasible_steps_total": int(inf_steps.sum()),
                 "rms_after_median": float(np.nanmedian(rms)) if np.isfinite(rms).any() else math.nan,
                 "solve_mean_ms": 1e3 * float(np.nanmean(sm)),
                 "solve_p95_ms": 1e3 * float(np.nanmedian(sp)),
@@ -327,18 +337,21 @@ def _write_outputs(
         "# Terminal constraints study",
         "",
         f"{len({r['run'] for r in rows})} initial states (grid {args.grid}, seed {args.seed}), "
+        f"horizon N = {args.horizon}, "
         f"{args.duration:g} s nominal closed-loop runs on the default lemniscate, wind (10, 0) m/s. "
         f"Converged = position error ||(e_theta, e_phi)|| below {args.threshold:g} rad from some time to the end.",
         "",
         "| controller | runs | converged | left Q | t_conv median [s] | mean | p90 | max "
-        "| runs with failed solves | failed solves | RMS after conv. [rad] | solve mean [ms] | solve p95 [ms] |",
-        "|" + "---|" * 13,
+        "| runs with failed solves | failed solves | of which infeasible | RMS after conv. [rad] "
+        "| solve mean [ms] | solve p95 [ms] |",
+        "|" + "---|" * 14,
     ]
     for s in summary:
         lines.append(
             f"| {s['controller']} | {s['runs']} | {s['converged']} | {s['left_Q']} | {_fmt(s['t_conv_median'])} "
             f"| {_fmt(s['t_conv_mean'])} | {_fmt(s['t_conv_p90'])} | {_fmt(s['t_conv_max'])} "
-            f"| {s['runs_with_failed_steps']} | {s['failed_steps_total']} | {_fmt(s['rms_after_median'], 5)} "
+            f"| {s['runs_with_failed_steps']} | {s['failed_steps_total']} | {s['infeasible_steps_total']} "
+            f"| {_fmt(s['rms_after_median'], 5)} "
             f"| {_fmt(s['solve_mean_ms'], 1)} | {_fmt(s['solve_p95_ms'], 1)} |"
         )
     lines += ["", "## Paired comparison: terminal vs penalty-only (same initial state)", ""]
@@ -657,6 +670,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", type=float, default=THRESHOLD, help="convergence threshold [rad] (0.01)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the grid jitter (default 0)")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--horizon", type=int, default=10, help="MPC horizon N (default 10, the paper's)")
     parser.add_argument(
         "--controllers",
         default=",".join(CONTROLLERS),
@@ -689,8 +703,8 @@ def run(args: argparse.Namespace) -> int:
     grid = _parse_grid(args.grid)
     if not args.duration > 0 or not args.threshold > 0 or not args.prop6_duration > 0:
         raise ConfigurationError("--duration, --threshold and --prop6-duration must be > 0")
-    if args.jobs < 1 or args.map_points < 2:
-        raise ConfigurationError("--jobs must be >= 1 and --map-points >= 2")
+    if args.jobs < 1 or args.map_points < 2 or args.horizon < 1:
+        raise ConfigurationError("--jobs and --horizon must be >= 1 and --map-points >= 2")
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in names if c not in CONTROLLERS]
     if bad or not names:
@@ -701,7 +715,7 @@ def run(args: argparse.Namespace) -> int:
     # expensive MPC runs first so that the two workers stay balanced
     order = {"terminal": 0, "penalty-only": 1, "vector-field": 2}
     tasks = [
-        (i, tuple(q), c, float(args.duration), float(args.threshold))
+        (i, tuple(q), c, float(args.duration), float(args.threshold), int(args.horizon))
         for c in sorted(names, key=lambda n: order[n])
         for i, q in enumerate(q0s)
     ]
