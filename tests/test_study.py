@@ -47,6 +47,8 @@ def _row(i, name, tc):
         "controller": name,
         "t_conv": tc,
         "rms_after": 0.001,
+        "iae": tc if math.isfinite(tc) else 20.0,
+        "iae_heading": 1.0,
         "failed_steps": 0,
         "left_Q": 0,
         "solve_mean": 0.01,
@@ -66,6 +68,7 @@ def test_summary_and_verdict_on_synthetic_rows():
     assert by["terminal"]["converged"] == 12 and by["penalty-only"]["converged"] == 11
     assert paired["faster"] == 12 and paired["only_terminal_converged"] == 1
     assert paired["median_diff"] < -1.9
+    assert paired["iae_lower"] == 12
     assert verdict(paired, summary).startswith("The claim holds")
     rows_eq = [_row(i, n, 3.0) for i in range(12) for n in ("terminal", "penalty-only")]
     s2, p2 = summarize(rows_eq, duration=20.0)

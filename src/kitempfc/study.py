@@ -168,6 +168,8 @@ def run_one(task: tuple[Any, ...]) -> dict[str, Any]:
             infeasible_steps=-1,
             fallback_steps=-1,
             rms_after=math.nan,
+            iae=math.nan,
+            iae_heading=math.nan,
             final_error=math.nan,
             solve_mean=math.nan,
             solve_p95=math.nan,
@@ -186,6 +188,8 @@ def run_one(task: tuple[Any, ...]) -> dict[str, Any]:
         infeasible_steps=int(sum(1 for st in res.status if "nfeasible" in st)),
         fallback_steps=int(sum(1 for f in res.fallback if f)),
         rms_after=float(np.sqrt(np.mean(after**2))) if after.size else math.nan,
+        iae=float(np.sum(pe) * res.dt),
+        iae_heading=float(np.sum(np.abs(res.e[:, 2])) * res.dt),
         final_error=float(pe[-1]),
         solve_mean=float(np.mean(res.solve_time)),
         solve_p95=float(np.percentile(res.solve_time, 95)),
@@ -233,6 +237,8 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
                 "failed_steps_total": int(fs.sum()),
                 "infeasible_steps_total": int(inf_steps.sum()),
                 "rms_after_median": float(np.nanmedian(rms)) if np.isfinite(rms).any() else math.nan,
+                "iae_median": float(np.nanmedian([x["iae"] for x in r])),
+                "iae_heading_median": float(np.nanmedian([x["iae_heading"] for x in r])),
                 "solve_mean_ms": 1e3 * float(np.nanmean(sm)),
                 "solve_p95_ms": 1e3 * float(np.nanmedian(sp)),
             }
@@ -266,6 +272,17 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
                 sum(1 for p in pairs if math.isfinite(p[1]["t_conv"]) and not math.isfinite(p[0]["t_conv"]))
             ),
         )
+        ia = np.array([p[0].get("iae", math.nan) for p in pairs], dtype=float)
+        ib = np.array([p[1].get("iae", math.nan) for p in pairs], dtype=float)
+        ok = np.isfinite(ia) & np.isfinite(ib) & (ib > 0)
+        if ok.any():
+            rel = (ia[ok] - ib[ok]) / ib[ok]
+            paired.update(
+                iae_lower=int(np.sum(rel < -0.01)),
+                iae_higher=int(np.sum(rel > 0.01)),
+                iae_median_rel=float(np.median(rel)),
+                iae_max_rel=float(np.max(np.abs(rel))),
+            )
         # where: split by initial heading error and distance (medians)
         he = np.array([p[0]["heading_error0"] for p in pairs])
         dist = np.array([p[0]["distance0"] for p in pairs])
@@ -343,15 +360,15 @@ def _write_outputs(
         "",
         "| controller | runs | converged | left Q | t_conv median [s] | mean | p90 | max "
         "| runs with failed solves | failed solves | of which infeasible | RMS after conv. [rad] "
-        "| solve mean [ms] | solve p95 [ms] |",
-        "|" + "---|" * 14,
+        "| IAE pos. [rad s] | IAE heading [rad s] | solve mean [ms] | solve p95 [ms] |",
+        "|" + "---|" * 16,
     ]
     for s in summary:
         lines.append(
             f"| {s['controller']} | {s['runs']} | {s['converged']} | {s['left_Q']} | {_fmt(s['t_conv_median'])} "
             f"| {_fmt(s['t_conv_mean'])} | {_fmt(s['t_conv_p90'])} | {_fmt(s['t_conv_max'])} "
             f"| {s['runs_with_failed_steps']} | {s['failed_steps_total']} | {s['infeasible_steps_total']} "
-            f"| {_fmt(s['rms_after_median'], 5)} "
+            f"| {_fmt(s['rms_after_median'], 5)} | {_fmt(s['iae_median'], 3)} | {_fmt(s['iae_heading_median'], 3)} "
             f"| {_fmt(s['solve_mean_ms'], 1)} | {_fmt(s['solve_p95_ms'], 1)} |"
         )
     lines += ["", "## Paired comparison: terminal vs penalty-only (same initial state)", ""]
@@ -364,6 +381,10 @@ def _write_outputs(
             f"- converged only with terminal constraints: {paired['only_terminal_converged']}, "
             f"only without: {paired['only_penalty_converged']}",
             f"- Wilcoxon signed-rank p = {_fmt(paired.get('wilcoxon_p', math.nan), 4)}",
+            f"- integrated position error (IAE): terminal lower by > 1 % in {paired.get('iae_lower', 0)} pairs, "
+            f"higher in {paired.get('iae_higher', 0)}; median relative difference "
+            f"{100 * paired.get('iae_median_rel', math.nan):+.2f} %, largest |difference| "
+            f"{100 * paired.get('iae_max_rel', math.nan):.1f} %",
             "",
             "| initial states | n | median diff [s] | terminal faster | terminal slower |",
             "|---|---|---|---|---|",
