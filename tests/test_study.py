@@ -53,6 +53,7 @@ def _row(i, name, tc):
         "left_Q": 0,
         "solve_mean": 0.01,
         "solve_p95": 0.02,
+        "solve_max": 0.05,
         "heading_error0": 0.5 * i,
         "distance0": 0.1 * i,
     }

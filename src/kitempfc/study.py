@@ -83,19 +83,20 @@ def convergence_time(t: NDArray[np.float64], pos_err: NDArray[np.float64], thres
 
 
 def initial_states(
-    grid: tuple[int, int, int] = (6, 5, 5), seed: int = 0, path: Path | None = None
+    grid: tuple[int, int, int] = (6, 5, 5), seed: int = 0, path: Path | None = None, spread: float = 1.0
 ) -> NDArray[np.float64]:
     """Grid of initial states ``(theta, phi, gamma)`` around the lemniscate, jittered by ``seed``.
 
-    ``theta`` spans ``[h - 1.5 a, h + 1.5 a]``, ``phi`` ``[-5 a, 5 a]`` (the
-    lemniscate's box enlarged by 25-50 %), ``gamma`` ``[-pi, pi)``. Each node
-    is moved by up to a quarter of the spacing (uniform, seeded).
+    ``theta`` spans ``[h - 1.5 a s, h + 1.5 a s]``, ``phi`` ``[-5 a s, 5 a s]``
+    (``s = spread``; ``s = 1``: the lemniscate's box enlarged by 25-50 %),
+    ``gamma`` ``[-pi, pi)``. Each node is moved by up to a quarter of the
+    spacing (uniform, seeded); states are clipped into Q.
     """
     pth = path if path is not None else lemniscate()
     h, a = pth.parameters.get("h", math.pi / 6), pth.parameters.get("a", 0.2)
     nt, nph, ng = grid
-    th = np.linspace(h - 1.5 * a, h + 1.5 * a, nt)
-    ph = np.linspace(-5 * a, 5 * a, nph)
+    th = np.linspace(h - 1.5 * a * spread, h + 1.5 * a * spread, nt)
+    ph = np.linspace(-5 * a * spread, 5 * a * spread, nph)
     ga = np.linspace(-math.pi, math.pi, ng, endpoint=False)
     T, P, G = np.meshgrid(th, ph, ga, indexing="ij")
     q = np.stack([T.ravel(), P.ravel(), G.ravel()], axis=1)
@@ -241,6 +242,7 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
                 "iae_heading_median": float(np.nanmedian([x["iae_heading"] for x in r])),
                 "solve_mean_ms": 1e3 * float(np.nanmean(sm)),
                 "solve_p95_ms": 1e3 * float(np.nanmedian(sp)),
+                "solve_max_ms": 1e3 * float(np.nanmax([x["solve_max"] for x in r])),
             }
         )
     # paired comparison (same initial state)
@@ -354,14 +356,15 @@ def _write_outputs(
         "# Terminal constraints study",
         "",
         f"{len({r['run'] for r in rows})} initial states (grid {args.grid}, seed {args.seed}), "
-        f"horizon N = {args.horizon}, "
+        f"horizon N = {args.horizon}, box spread {args.spread:g}, "
         f"{args.duration:g} s nominal closed-loop runs on the default lemniscate, wind (10, 0) m/s. "
-        f"Converged = position error ||(e_theta, e_phi)|| below {args.threshold:g} rad from some time to the end.",
+        f"Converged = position error ||(e_theta, e_phi)|| below {args.threshold:g} rad from some time to the end. "
+        "Medians over runs unless stated; IAE = integral of the error over the run.",
         "",
         "| controller | runs | converged | left Q | t_conv median [s] | mean | p90 | max "
         "| runs with failed solves | failed solves | of which infeasible | RMS after conv. [rad] "
-        "| IAE pos. [rad s] | IAE heading [rad s] | solve mean [ms] | solve p95 [ms] |",
-        "|" + "---|" * 16,
+        "| IAE pos. [rad s] | IAE heading [rad s] | solve mean [ms] | per-run p95 (median) [ms] | max [ms] |",
+        "|" + "---|" * 17,
     ]
     for s in summary:
         lines.append(
@@ -369,7 +372,7 @@ def _write_outputs(
             f"| {_fmt(s['t_conv_mean'])} | {_fmt(s['t_conv_p90'])} | {_fmt(s['t_conv_max'])} "
             f"| {s['runs_with_failed_steps']} | {s['failed_steps_total']} | {s['infeasible_steps_total']} "
             f"| {_fmt(s['rms_after_median'], 5)} | {_fmt(s['iae_median'], 3)} | {_fmt(s['iae_heading_median'], 3)} "
-            f"| {_fmt(s['solve_mean_ms'], 1)} | {_fmt(s['solve_p95_ms'], 1)} |"
+            f"| {_fmt(s['solve_mean_ms'], 1)} | {_fmt(s['solve_p95_ms'], 1)} | {_fmt(s['solve_max_ms'], 0)} |"
         )
     lines += ["", "## Paired comparison: terminal vs penalty-only (same initial state)", ""]
     if paired.get("pairs"):
@@ -692,6 +695,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the grid jitter (default 0)")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--horizon", type=int, default=10, help="MPC horizon N (default 10, the paper's)")
+    parser.add_argument("--spread", type=float, default=1.0, help="scale of the initial-state box (default 1)")
     parser.add_argument(
         "--controllers",
         default=",".join(CONTROLLERS),
@@ -732,7 +736,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"unknown controller(s) {bad}; choose from {CONTROLLERS}")
     os.makedirs(args.out, exist_ok=True)
     path = lemniscate()
-    q0s = initial_states(grid, args.seed, path)
+    if not args.spread > 0:
+        raise ConfigurationError("--spread must be > 0")
+    q0s = initial_states(grid, args.seed, path, spread=args.spread)
     # expensive MPC runs first so that the two workers stay balanced
     order = {"terminal": 0, "penalty-only": 1, "vector-field": 2}
     tasks = [
