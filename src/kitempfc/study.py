@@ -605,7 +605,7 @@ def proposition6_run(
     pth = path if path is not None else lemniscate()
     kite = KiteParameters()
     cfg = MPFCConfig(dt=dt)
-    ctrl = FieldController(pth, kite, cfg, heading_gain=heading_gain)
+    ctrl = FieldController(pth, kite, cfg, heading_gain=heading_gain, steering="feedforward")
     plant = Plant(kite, substeps=4)
     if q0 is None:
         ref = pth.sample(np.array([0.5])).q[0]
