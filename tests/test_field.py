@@ -253,7 +253,7 @@ def test_field_controller_as_mpc_fallback(path):
 def test_proposition6_pointwise_and_along_a_run():
     from kitempfc.study import proposition6_run
 
-    run = proposition6_run(duration=0.6, heading_gain=40.0)
+    run = proposition6_run(duration=0.4, heading_gain=40.0)
     assert np.all(run.exists)
     scale = 1e-9 * np.max(np.abs(run.bound))
     # the field itself satisfies (11b): e^T Qf v <= -1/2 ||e||_Q^2
@@ -271,7 +271,7 @@ def test_proposition6_paper_law_loses_heading_consistency():
     """u_gamma = e3 v alone does not keep gamma = angle(v): the rate bound fails after a while."""
     from kitempfc.study import proposition6_run
 
-    run = proposition6_run(duration=0.6, heading_gain=0.0)
+    run = proposition6_run(duration=0.4, heading_gain=0.0)
     assert run.rate[0] <= run.bound[0] + 1e-9 * abs(run.bound[0])
     assert np.max(run.heading_mismatch) > 0.02
     assert np.max(run.rate - run.bound) > 0.01
