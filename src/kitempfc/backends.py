@@ -167,6 +167,16 @@ class SQPBackend:
             self._ipopt = IpoptBackend(OCP(cfg.replace(solver="ipopt", solver_options={}), ocp.family))
         self.n_fallbacks = 0
         self.last_kkt = math.nan
+        self._nu = 0.0
+        self._merit_hist = []
+        self._best_err = math.inf
+        self._best_w = np.zeros(self.qp.n_w)
+        self._best_lam_x = np.zeros(self.qp.n_w)
+        self._best_lam_g = np.zeros(self.qp.n_g)
+        self._u_idx = ocp.u_index.reshape(-1)
+        self._u_lb = ocp.lbw[self._u_idx]
+        self._u_ub = ocp.ubw[self._u_idx]
+        self._u_tmp = np.zeros(self._u_idx.size)
 
     @property
     def compile_report(self) -> Any:
@@ -196,9 +206,17 @@ class SQPBackend:
         if self._ipopt is None:  # pragma: no cover - built in __init__ when fallback == "ipopt"
             raise SolverError("IPOPT fallback requested but not built")
         self.n_fallbacks += 1
-        res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
+        if self._best_err < 1e-2 and self._use_duals:
+            # the SQP got close: IPOPT warm started from its best iterate needs few iterations
+            res = self._ipopt.solve(self._best_w, p, self._best_lam_x, self._best_lam_g)
+            if not res.success:
+                res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
+        else:
+            res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
+        w = res.w.copy()
+        w[self._u_idx] = np.clip(w[self._u_idx], self._u_lb, self._u_ub)  # IPOPT relaxes bounds by ~1e-8
         return BackendResult(
-            w=res.w,
+            w=w,
             lam_x=res.lam_x,
             lam_g=res.lam_g,
             cost=res.cost,
@@ -218,22 +236,31 @@ class SQPBackend:
         opts = self.options
         qp.w[:] = w0
         qp.p[:] = p
+        max_iter = opts.max_iter
         if self._use_duals and lam_x0 is not None and lam_g0 is not None:
             qp.lam_x[:] = lam_x0
             qp.lam_g[:] = lam_g0
         else:
             qp.lam_x[:] = 0.0
             qp.lam_g[:] = 0.0
-        exact = opts.hessian == "exact"
+            max_iter = opts.cold_max_iter
+        exact = opts.hessian != "gauss-newton"  # may be indefinite: convexify
+        self._nu = 0.0
+        self._merit_hist: list[tuple[float, float]] = []
+        self._best_err = math.inf
         tol = opts.tol
         kkt = qp.kkt
-        for it in range(opts.max_iter + 1):
+        for it in range(max_iter + 1):
             qp.prep.eval()
             err = max(kkt[0], kkt[1], kkt[2])
             if err <= tol:
                 self.last_kkt = err
+                w = qp.w.copy()
+                # DAQP meets the input bounds to ~1e-12; return them exact (they are hard limits)
+                np.clip(w[self._u_idx], self._u_lb, self._u_ub, out=self._u_tmp)
+                w[self._u_idx] = self._u_tmp
                 return BackendResult(
-                    w=qp.w.copy(),
+                    w=w,
                     lam_x=qp.lam_x.copy(),
                     lam_g=qp.lam_g.copy(),
                     cost=float(qp.f[0]),
@@ -241,7 +268,12 @@ class SQPBackend:
                     status="Solve_Succeeded",
                     iterations=it,
                 )
-            if it == opts.max_iter or not math.isfinite(err):
+            if err < self._best_err:
+                self._best_err = err
+                np.copyto(self._best_w, qp.w)
+                np.copyto(self._best_lam_x, qp.lam_x)
+                np.copyto(self._best_lam_g, qp.lam_g)
+            if it == max_iter or not math.isfinite(err):
                 break
             if exact:
                 qp.convexify()
@@ -249,11 +281,50 @@ class SQPBackend:
             if not math.isfinite(qp.qp_cost[0]):
                 return self._fallback(w0, p, lam_x0, lam_g0, "qp-failed", it)
             qp.expand.eval()
-            qp.w[:] = qp.w_new
-            qp.lam_g[:] = qp.lam_g_new
-            qp.lam_x[:] = qp.lam_x_new
+            alpha = self._line_search() if opts.line_search else 1.0
+            if alpha == 1.0:
+                qp.w[:] = qp.w_new
+                qp.lam_g[:] = qp.lam_g_new
+                qp.lam_x[:] = qp.lam_x_new
+            else:
+                qp.w[:] = qp.w_trial
+                qp.lam_g += alpha * (qp.lam_g_new - qp.lam_g)
+                qp.lam_x += alpha * (qp.lam_x_new - qp.lam_x)
         self.last_kkt = err
-        return self._fallback(w0, p, lam_x0, lam_g0, "max-iter", opts.max_iter)
+        return self._fallback(w0, p, lam_x0, lam_g0, "max-iter", max_iter)
+
+    def _line_search(self) -> float:
+        """Non-monotone Armijo backtracking on the l1 merit ``f + nu |c|_1``; returns the step length.
+
+        ``nu`` never decreases within a solve and exceeds the largest QP multiplier.
+        The reference value is the largest merit of the last five iterates
+        (Grippo-Lampariello-Lucidi), so full steps that increase the merit a little
+        (Maratos effect of the nonlinear terminal constraints) are still accepted
+        and the local convergence of the full-step SQP is kept. The full step is
+        tried first: close to a solution the search costs one merit evaluation.
+        """
+        qp = self.qp
+        lam_max = max(float(np.max(np.abs(qp.lam_g_new))), float(np.max(np.abs(qp.lam_x_new))))
+        self._nu = max(self._nu, 1.01 * lam_max + 1e-8)
+        nu = self._nu
+        dz = qp.w_new - qp.w
+        v0 = float(qp.viol[0])
+        hist = self._merit_hist
+        hist.append((float(qp.f[0]), v0))
+        if len(hist) > 5:
+            del hist[0]
+        phi0 = max(f + nu * v for f, v in hist)
+        slope = float(qp.gf @ dz) - nu * v0  # directional derivative of the merit along the SQP step
+        alpha = 1.0
+        np.copyto(qp.w_trial, qp.w_new)
+        for _ in range(20):
+            qp.merit.eval()
+            if qp.merit_f[0] + nu * qp.merit_viol[0] <= phi0 + 1e-4 * alpha * min(slope, 0.0):
+                return alpha
+            alpha *= 0.5
+            np.multiply(dz, alpha, out=qp.w_trial)
+            qp.w_trial += qp.w
+        return alpha
 
 
 class RTIBackend:
@@ -285,9 +356,7 @@ class RTIBackend:
         opts = dict(ocp.config.solver_options or {})
         self.options = SQPOptions.from_mapping(opts, self.name)
         if self.options.hessian != "gauss-newton":
-            raise ConfigurationError(
-                f"solver 'rti' supports hessian='gauss-newton' only, got {self.options.hessian!r}"
-            )
+            raise ConfigurationError(f"solver 'rti' supports hessian='gauss-newton' only, got {self.options.hessian!r}")
         self.qp = CondensedQP(
             ocp,
             "gauss-newton",
@@ -321,6 +390,10 @@ class RTIBackend:
         shift[stride * (N - 1) : stride * (N - 1) + NX] = np.arange(stride * N, stride * N + NX)
         self._shift_w = shift
         self._x0_slice = ocp.layout.x0
+        self._u_all = ocp.u_index.reshape(-1)
+        self._u_lb = ocp.lbw[self._u_all]
+        self._u_ub = ocp.ubw[self._u_all]
+        self._u_tmp = np.zeros(self._u_all.size)
         self._u0 = ocp.u_index[0]
         self.feedback_time = math.nan
         self.preparation_time = math.nan
@@ -380,6 +453,9 @@ class RTIBackend:
         q.expand.eval()
         w = q.w_new.copy()
         w[self._x0_slice] = p[self._x0_slice]
+        # the QP meets the input bounds to its tolerance (~1e-9); make them exact
+        np.clip(w[self._u_all], self._u_lb, self._u_ub, out=self._u_tmp)
+        w[self._u_all] = self._u_tmp
         res = BackendResult(
             w=w,
             lam_x=q.lam_x_new.copy(),

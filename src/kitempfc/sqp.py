@@ -52,7 +52,8 @@ from .problem import NU, NX, OCP
 
 __all__ = ["CondensedQP", "SQPOptions", "gauss_newton_residual"]
 
-Hessian = Literal["exact", "gauss-newton"]
+Hessian = Literal["exact", "gauss-newton", "gauss-newton-terminal"]
+HESSIANS = ("exact", "gauss-newton", "gauss-newton-terminal")
 _BIG = 1e20  # stand-in for infinite bounds in the complementarity measure (the QP gets the true inf)
 
 
@@ -70,31 +71,42 @@ class SQPOptions:
         RTI always uses Gauss–Newton.
     tol : float
         KKT tolerance (infinity norm of stationarity, primal infeasibility and
-        complementarity), > 0. Default 1e-8.
+        complementarity), > 0. Default 1e-6.
     max_iter : int
-        SQP iterations before falling back, >= 1. Default 60.
+        SQP iterations before falling back, >= 1. Default 30.
+    cold_max_iter : int
+        The same for a cold start (no multipliers given), >= 1. Default 15: the
+        full-step SQP has no globalisation, so far from a solution IPOPT is the
+        faster route.
     fallback : {"ipopt", "none"}
         What to do when the SQP does not converge.
     compile : {"auto", "always", "never"}
         C compilation of the SQP functions (see :mod:`kitempfc.codegen`).
     regularization : float
         Multiple of the identity added to the condensed Hessian, >= 0. Default 1e-10.
+    line_search : bool
+        Armijo backtracking on the l1 exact-penalty merit function (default on).
+        Without it full steps are taken, which can cycle in transients.
     """
 
     hessian: Hessian = "gauss-newton"
-    tol: float = 1e-8
-    max_iter: int = 60
+    tol: float = 1e-6
+    max_iter: int = 30
+    cold_max_iter: int = 15
     fallback: Literal["ipopt", "none"] = "ipopt"
     compile: CompileMode = "auto"
     regularization: float = 1e-10
+    line_search: bool = True
 
     def __post_init__(self) -> None:
-        if self.hessian not in ("exact", "gauss-newton"):
-            raise ConfigurationError(f"hessian must be 'exact' or 'gauss-newton', got {self.hessian!r}")
+        if self.hessian not in HESSIANS:
+            raise ConfigurationError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise ConfigurationError(f"tol must be a finite number > 0, got {self.tol!r}")
-        if not (isinstance(self.max_iter, int) and not isinstance(self.max_iter, bool) and self.max_iter >= 1):
-            raise ConfigurationError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        for name in ("max_iter", "cold_max_iter"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
         if self.fallback not in ("ipopt", "none"):
             raise ConfigurationError(f"fallback must be 'ipopt' or 'none', got {self.fallback!r}")
         if self.compile not in COMPILE_MODES:
@@ -216,6 +228,10 @@ class CondensedQP:
         else:
             Jr = ca.jacobian(gauss_newton_residual(ocp), w)
             H = ca.mtimes(Jr.T, Jr)
+            if hessian == "gauss-newton-terminal" and n_g > n_dyn:
+                # exact curvature of the terminal constraints (6d), (6e): Gauss-Newton alone diverges
+                # near KKT points where (6d) is active with a large multiplier
+                H = H + ca.hessian(ca.dot(lam_g[n_dyn:], g[n_dyn:]), w)[0]
         HM = _dense(ca.mtimes(H, M))
         hm = _dense(ca.mtimes(H, m) + gf)
         Hc = ca.mtimes(M.T, HM)
@@ -284,9 +300,13 @@ class CondensedQP:
             )
         )
         kkt = ca.vertcat(stat, prim, ca.fmax(comp_g, comp_x))
+        # l1 infeasibility (for the exact-penalty merit function of the line search)
+        viol = ca.sum1(ca.fmax(ca.fmax(lbg_c - g, g - ubg_c), 0)) + ca.sum1(ca.fmax(ca.fmax(lbw_c - w, w - ubw_c), 0))
 
-        outs = [_dense(Hc), _dense(gc), Ac, lbA_e, ubA_e, lbU, ubU, M, m, HM, hm, _dense(Jt), Ablk, J, kkt]
-        names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk", "f", "kkt"]
+        outs = [_dense(Hc), _dense(gc), Ac, lbA_e, ubA_e, lbU, ubU, M, m, HM, hm, _dense(Jt), Ablk]
+        outs += [J, kkt, _dense(gf), viol]
+        names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk"]
+        names += ["f", "kkt", "gf", "viol"]
         if sensitivities:
             outs += [
                 _dense(ca.jacobian(gc, p)),
@@ -295,7 +315,7 @@ class CondensedQP:
                 _dense(ca.jacobian(m, p)),
             ]
             names += ["dg_dp", "dlbA_dp", "dubA_dp", "dm_dp"]
-        tag = "gn" if hessian != "exact" else "ex"
+        tag = {"exact": "ex", "gauss-newton": "gn", "gauss-newton-terminal": "gt"}[hessian]
         prep_f = ca.Function(f"kmpfc_prep_{tag}", [w, p, lam_g, lam_x], outs, ["w", "p", "lam_g", "lam_x"], names)
 
         # --- dual recovery and primal update
@@ -331,8 +351,9 @@ class CondensedQP:
             [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU],
             [w_new, lam_g_new, lx],
         )
-        (prep_f, expand_f), self.report = compile_functions(
-            [prep_f, expand_f], f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile
+        merit_f = ca.Function(f"kmpfc_merit_{tag}", [w, p], [J, viol], ["w", "p"], ["f", "viol"])
+        (prep_f, expand_f, merit_f), self.report = compile_functions(
+            [prep_f, expand_f, merit_f], f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile
         )
 
         self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
@@ -354,6 +375,7 @@ class CondensedQP:
         qo = self.qp.outputs
         self.qp_x = qo[qp_f.index_out("x")]
         self.qp_cost = qo[qp_f.index_out("cost")]
+        self.merit = BufferedFunction(merit_f, [None, self.prep.inputs[1]])  # shares p with prep
         self.expand = BufferedFunction(
             expand_f,
             [
@@ -379,8 +401,14 @@ class CondensedQP:
         self.ubA = po[self.o["ubA"]]
         self.gvec = po[self.o["g"]]
         self.b_rows = np.asarray(b_rows, dtype=np.int64)
+        self.n_rho_tries = 0
+        self.last_convexify = ""
         self.t_rows = np.asarray(t_rows, dtype=np.int64)
         self.f = po[self.o["f"]]
+        self.gf = po[self.o["gf"]]
+        self.viol = po[self.o["viol"]]
+        self.w_trial = self.merit.inputs[0]
+        self.merit_f, self.merit_viol = self.merit.outputs
         eo = self.expand.outputs
         self.w_new, self.lam_g_new, self.lam_x_new = eo[0], eo[1], eo[2]
 
@@ -419,12 +447,13 @@ class CondensedQP:
             rho = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
             H0 = H.copy()
             AtA = A.T @ A
-            for _ in range(10):
+            for _ in range(6):
                 Ht = H0 + rho * AtA
                 try:
                     np.linalg.cholesky(Ht)
                 except np.linalg.LinAlgError:
-                    rho *= 10.0
+                    rho *= 100.0
+                    self.n_rho_tries += 1
                     continue
                 H[:] = Ht
                 self.gvec -= rho * (A.T @ b)

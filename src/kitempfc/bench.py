@@ -1,0 +1,337 @@
+"""Solver benchmark: configurations side by side, in one process (``kitempfc bench``).
+
+Every configuration flies the same scenarios (``nominal``, ``sampled-speed``,
+``pumping-cycle``, see :mod:`kitempfc.scenarios`) in closed loop with the
+independent plant of :func:`~kitempfc.simulate.simulate`. Per configuration and
+scenario the table reports the per-step solve time (mean / median / p99 / max
+over every step of every repetition, the cold first step included), the
+iterations, the closed-loop RMS path error, the ratio of the *plain*
+configuration's mean and median solve time to this one's, and how many
+simulated seconds the whole loop (controller + plant + logging) runs per
+wall-clock second. For RTI the feedback phase and the whole step are timed
+separately. A *floor* section times one evaluation of the compiled
+linearisation/condensing function, one QP solve and one dual expansion.
+
+Configurations
+--------------
+``plain``   the paper's setup as one would write it: CasADi MX graph, IPOPT
+            with its default options (output silenced), cold start each step
+            from one guess.
+``ipopt``   the tuned IPOPT baseline: SX graph, primal-dual warm start, MPC options.
+``sqp``     the default: condensed SQP, compiled, KKT tolerance 1e-8.
+``rti``     real-time iteration (one Gauss–Newton SQP iteration per sample).
+
+Timings on a shared machine are noisy: the load average is recorded before
+and after, and medians are the numbers to quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .backends import BackendResult, RTIBackend, SQPBackend
+from .codegen import BufferedFunction, compile_functions
+from .controller import MPFController
+from .problem import MPFCConfig
+from .scenarios import get_scenario
+from .simulate import Plant, simulate
+
+__all__ = ["add_arguments", "run"]
+
+#: IPOPT's own defaults (made explicit: the library's IPOPT back end otherwise caps max_iter at 200).
+PLAIN_IPOPT_OPTIONS = {"ipopt.tol": 1e-8, "ipopt.max_iter": 3000, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+SCENARIO_NAMES = ("nominal", "sampled-speed", "pumping-cycle")
+
+
+def _configs(base: MPFCConfig) -> dict[str, MPFCConfig]:
+    return {
+        "plain": base.replace(
+            graph="MX",
+            solver="ipopt",
+            solver_options=dict(PLAIN_IPOPT_OPTIONS),
+            warm_start=False,
+            cold_start=("nominal-rate",),
+        ),
+        "ipopt": base.replace(solver="ipopt", solver_options={}),
+        "sqp": base.replace(solver="sqp", solver_options={}),
+        "rti": base.replace(solver="rti", solver_options={}),
+    }
+
+
+@dataclass
+class _Probe:
+    """Wraps ``backend.solve`` to collect what the controller does not report."""
+
+    backend: Any
+    feedback: list[float] = field(default_factory=list)
+    preparation: list[float] = field(default_factory=list)
+    u_violation: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._solve = self.backend.solve
+        ocp = self.backend.ocp
+        self._u_idx = ocp.u_index.reshape(-1)
+        self._lb = ocp.lbw[self._u_idx]
+        self._ub = ocp.ubw[self._u_idx]
+        self.backend.solve = self.solve
+
+    def solve(self, *args: Any) -> BackendResult:
+        res = self._solve(*args)
+        if isinstance(self.backend, RTIBackend):
+            self.feedback.append(self.backend.feedback_time)
+            self.preparation.append(self.backend.preparation_time)
+        u = res.w[self._u_idx]
+        if np.all(np.isfinite(u)):
+            viol = float(np.max(np.maximum(self._lb - u, 0.0) + np.maximum(u - self._ub, 0.0)))
+            self.u_violation = max(self.u_violation, viol)
+        return res
+
+
+def _stats(x: NDArray[np.float64]) -> dict[str, float]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"mean": math.nan, "median": math.nan, "p99": math.nan, "max": math.nan}
+    return {
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
+def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps: int) -> dict[str, Any]:
+    sc = get_scenario(scenario)
+    cfg = cfg.replace(prediction=sc.config.prediction)
+    t0 = time.perf_counter()
+    ctrl = MPFController(sc.phases[0].path, sc.kite, cfg)
+    build = time.perf_counter() - t0
+    probe = _Probe(ctrl.backend)
+    plant = Plant(sc.kite)
+    solve, iters, walls, rms, rms_steady, succ = [], [], [], [], [], []
+    u_applied_viol = 0.0
+    for _ in range(reps):
+        res = simulate(ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, plant=plant, duration=duration, name=name)
+        solve.append(res.solve_time)
+        iters.append(res.iterations)
+        walls.append(res.wall_time)
+        succ.append(res.success)
+        e2 = np.sum(res.e**2, axis=1)
+        rms.append(math.sqrt(float(np.mean(e2))))
+        steady = res.t >= min(5.0, 0.5 * duration)
+        rms_steady.append(math.sqrt(float(np.mean(e2[steady]))))
+        u = res.u
+        u_applied_viol = max(
+            u_applied_viol,
+            float(np.max(np.maximum(-u[:, 0], 0) + np.maximum(np.abs(u[:, 1]) - cfg.u_gamma_max, 0))),
+        )
+    st = np.concatenate(solve)
+    warm = np.concatenate([x[1:] for x in solve])
+    row: dict[str, Any] = {
+        "config": name,
+        "scenario": scenario,
+        "duration": duration,
+        "reps": reps,
+        "steps": int(st.size),
+        "build_s": build,
+        "solve": _stats(st),
+        "solve_warm": _stats(warm),
+        "cold_step": float(np.mean([x[0] for x in solve])),
+        "iterations": float(np.mean(np.concatenate(iters))),
+        "success_rate": float(np.mean(np.concatenate(succ))),
+        "rms_error": float(np.mean(rms)),
+        "rms_error_after_5s": float(np.mean(rms_steady)),
+        "sim_per_wall": float(duration * reps / sum(walls)),
+        "wall_per_step_us": float(sum(walls) / st.size * 1e6),
+        "u_violation_plan": probe.u_violation,
+        "u_violation_applied": u_applied_viol,
+    }
+    be = ctrl.backend
+    if isinstance(be, SQPBackend):
+        row["ipopt_fallbacks"] = be.n_fallbacks
+        row["compile"] = be.compile_report.mode
+    if isinstance(be, RTIBackend):
+        row["feedback"] = _stats(np.asarray(probe.feedback))
+        row["preparation"] = _stats(np.asarray(probe.preparation))
+        row["compile"] = be.compile_report.mode
+    return row
+
+
+def _timeit(f: Any, n: int) -> float:
+    f()
+    best = math.inf
+    for _ in range(5):  # best of 5 batches: the least disturbed by other processes
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def _floor(n: int) -> dict[str, Any]:
+    """Time the building blocks of one SQP iteration on a representative state."""
+    sc = get_scenario("nominal")
+    ctrl = MPFController(sc.phases[0].path, sc.kite, MPFCConfig(solver="sqp"))
+    res = simulate(ctrl, np.asarray(sc.q0), sc.phases, duration=10.0)
+    be: SQPBackend = ctrl.backend  # type: ignore[assignment]
+    qp = be.qp
+    # qp.w / qp.p / the multipliers hold the last (converged) solve of the run
+    prep_t = _timeit(qp.prep.eval, n)
+    qp_t = _timeit(qp.qp.eval, n)
+    exp_t = _timeit(qp.expand.eval, n)
+    # the same NLP functions without condensing: f, g, grad f, jac g (compiled the same way)
+    ocp = qp.ocp
+    f_plain = ca.Function(
+        "kmpfc_fg", [ocp.w, ocp.p], [ocp.J, ocp.g, ca.gradient(ocp.J, ocp.w), ca.jacobian(ocp.g, ocp.w)]
+    )
+    (f_fast,), rep = compile_functions([f_plain], "kmpfc_fg")
+    bf = BufferedFunction(f_fast)
+    bf.inputs[0][:] = qp.w
+    bf.inputs[1][:] = qp.p
+    fg_t = _timeit(bf.eval, n)
+    per_iter = prep_t + qp_t + exp_t
+    it = float(np.median(res.iterations[1:]))
+    return {
+        "prep_us": prep_t * 1e6,
+        "qp_us": qp_t * 1e6,
+        "expand_us": exp_t * 1e6,
+        "f_g_derivatives_us": fg_t * 1e6,
+        "per_iteration_us": per_iter * 1e6,
+        "median_iterations": it,
+        "floor_solve_us": (it * per_iter + prep_t) * 1e6,  # it iterations + the final KKT check
+        "measured_median_solve_us": float(np.median(res.solve_time[1:]) * 1e6),
+        "compile": rep.mode,
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``bench`` options to ``parser``."""
+    parser.add_argument("--quick", action="store_true", help="CI smoke run: nominal only, 2 s, one repetition")
+    parser.add_argument("--out", default="bench", metavar="DIR", help="write bench.json and bench.md here")
+    parser.add_argument("--reps", type=int, default=3, help="repetitions of each run (default 3; plain runs once)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default: scenario's)")
+    parser.add_argument(
+        "--configs", nargs="*", default=None, metavar="NAME", help="subset of: plain ipopt sqp rti (default: all)"
+    )
+    parser.add_argument(
+        "--scenarios", nargs="*", default=None, metavar="SCENARIO", help=f"subset of {', '.join(SCENARIO_NAMES)}"
+    )
+
+
+def _fmt_us(x: float) -> str:
+    if not math.isfinite(x):
+        return "-"
+    return f"{x * 1e6:.0f}" if x * 1e6 >= 10 else f"{x * 1e6:.1f}"
+
+
+def _table(rows: list[dict[str, Any]]) -> list[str]:
+    head = (
+        "| scenario | config | mean µs | median µs | p99 µs | max µs | cold step µs | iter | RMS err "
+        "| ratio mean | ratio median | sim s / wall s | RTI feedback mean / median µs | IPOPT fallbacks |"
+    )
+    lines = [head, "|" + "---|" * 14]
+    for r in rows:
+        s = r["solve_warm"]
+        fb = r.get("feedback")
+        fb_txt = f"{_fmt_us(fb['mean'])} / {_fmt_us(fb['median'])}" if fb else ""
+        cells = [
+            r["scenario"],
+            r["config"],
+            _fmt_us(s["mean"]),
+            _fmt_us(s["median"]),
+            _fmt_us(s["p99"]),
+            _fmt_us(s["max"]),
+            _fmt_us(r["cold_step"]),
+            f"{r['iterations']:.1f}",
+            f"{r['rms_error']:.4g}",
+            f"{r.get('ratio_mean', math.nan):.1f}",
+            f"{r.get('ratio_median', math.nan):.1f}",
+            f"{r['sim_per_wall']:.0f}",
+            fb_txt,
+            str(r.get("ipopt_fallbacks", "")),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; print the table, write ``bench.json`` and ``bench.md`` to ``args.out``."""
+    quick = bool(getattr(args, "quick", False))
+    reps = 1 if quick else max(1, int(getattr(args, "reps", 3)))
+    scen = list(getattr(args, "scenarios", None) or (("nominal",) if quick else SCENARIO_NAMES))
+    names = list(getattr(args, "configs", None) or ("plain", "ipopt", "sqp", "rti"))
+    load0 = os.getloadavg()
+    t_start = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    for scenario in scen:
+        sc = get_scenario(scenario)
+        duration = 2.0 if quick else (args.duration if getattr(args, "duration", None) else sc.duration)
+        configs = _configs(sc.config)
+        by: dict[str, dict[str, Any]] = {}
+        for name in names:
+            row = _bench_one(name, configs[name], scenario, duration, 1 if name == "plain" else reps)
+            by[name] = row
+            rows.append(row)
+        if "plain" in by:
+            for row in by.values():
+                row["ratio_mean"] = by["plain"]["solve_warm"]["mean"] / row["solve_warm"]["mean"]
+                row["ratio_median"] = by["plain"]["solve_warm"]["median"] / row["solve_warm"]["median"]
+        if "rti" in by and "sqp" in by:
+            by["rti"]["rms_vs_sqp"] = by["rti"]["rms_error"] / by["sqp"]["rms_error"] - 1.0
+            by["rti"]["rms_after_5s_vs_sqp"] = by["rti"]["rms_error_after_5s"] / by["sqp"]["rms_error_after_5s"] - 1.0
+    floor = _floor(200 if quick else 2000) if ("sqp" in names) else {}
+    load1 = os.getloadavg()
+    meta = {
+        "machine": platform.platform(),
+        "python": platform.python_version(),
+        "casadi": ca.__version__,
+        "cpus": os.cpu_count(),
+        "load_before": load0,
+        "load_after": load1,
+        "quick": quick,
+        "reps": reps,
+        "wall_s": time.perf_counter() - t_start,
+        "time_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+    }
+    lines = _table(rows)
+    extra = []
+    for r in rows:
+        if r["config"] == "rti":
+            rel = 100 * r.get("rms_vs_sqp", math.nan)
+            rel5 = 100 * r.get("rms_after_5s_vs_sqp", math.nan)
+            extra.append(
+                f"- {r['scenario']}: RTI step (feedback + preparation) mean {_fmt_us(r['solve_warm']['mean'])} µs, "
+                f"median {_fmt_us(r['solve_warm']['median'])} µs; feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
+                f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
+                f"(after 5 s {rel5:+.1f} %); "
+                f"max input-bound violation: plan {r['u_violation_plan']:.2g}, applied {r['u_violation_applied']:.2g}"
+            )
+    if floor:
+        extra.append(
+            f"- floor (compiled, best of 5): linearise+condense {floor['prep_us']:.1f} µs, "
+            f"QP (DAQP) {floor['qp_us']:.1f} µs, expand {floor['expand_us']:.1f} µs "
+            f"-> {floor['per_iteration_us']:.1f} µs per SQP iteration; f, g, ∇f, ∇g alone "
+            f"{floor['f_g_derivatives_us']:.1f} µs; median {floor['median_iterations']:.0f} iterations "
+            f"-> floor {floor['floor_solve_us']:.0f} µs vs measured median {floor['measured_median_solve_us']:.0f} µs"
+        )
+    extra.append(f"- load average before {load0[0]:.2f}, after {load1[0]:.2f} ({os.cpu_count()} CPUs)")
+    print("\n".join(lines))
+    print("\n".join(extra))
+    out = FsPath(getattr(args, "out", None) or "bench")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps({"meta": meta, "rows": rows, "floor": floor}, indent=2, default=float))
+    md = ["# kitempfc solver benchmark", "", f"{meta['time_utc']} UTC, {meta['machine']}, CasADi {meta['casadi']}", ""]
+    md += [*lines, "", *extra, ""]
+    (out / "bench.md").write_text("\n".join(md))
+    return 0

@@ -1,0 +1,230 @@
+"""Solver back ends: agreement of the converged ones, RTI behaviour, compiled-code cache, fallbacks."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import kitempfc as k
+from kitempfc.backends import BACKENDS, IpoptBackend, RTIBackend, SQPBackend, make_backend
+from kitempfc.codegen import BufferedFunction, compile_functions
+from kitempfc.errors import ConfigurationError
+from kitempfc.problem import OCP
+from kitempfc.simulate import Phase, simulate
+
+Q0 = (0.8, 0.0, 1.5)
+
+
+def _warm_problems(config: k.MPFCConfig, steps: tuple[int, ...]) -> list[tuple]:
+    """(w0, p, lam_x0, lam_g0) the controller hands to the back end at the given steps (IPOPT closed loop)."""
+    ctrl = k.MPFController(k.lemniscate(), config=config.replace(solver="ipopt", solver_options={}))
+    seen: list[tuple] = []
+    solve = ctrl.backend.solve
+
+    def spy(w0, p, lam_x0, lam_g0):
+        if lam_x0 is not None:
+            seen.append((w0.copy(), p.copy(), lam_x0.copy(), lam_g0.copy()))
+        return solve(w0, p, lam_x0, lam_g0)
+
+    ctrl.backend.solve = spy
+    simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 0.1 * (max(steps) + 2))])
+    return [seen[i] for i in steps]
+
+
+@pytest.fixture(scope="module")
+def nominal_problems() -> list[tuple]:
+    return _warm_problems(k.MPFCConfig(), (30, 60, 90))
+
+
+def _tight_ipopt(ocp: OCP) -> IpoptBackend:
+    opts = {
+        "ipopt.tol": 1e-12,
+        "ipopt.nlp_scaling_method": "none",
+        "ipopt.bound_relax_factor": 0.0,
+        "ipopt.max_iter": 500,
+    }
+    cfg = ocp.config.replace(solver="ipopt", solver_options=opts)
+    return IpoptBackend(OCP(cfg, ocp.family))
+
+
+@pytest.mark.parametrize("prediction", ["full", "sampled-speed"])
+def test_sqp_agrees_with_ipopt_to_1e6(prediction: str) -> None:
+    """Same NLP, same initial guess near a local solution: the converged back ends agree to 1e-6.
+
+    The guess is a converged IPOPT solution of a closed-loop step, perturbed by 1e-3, so that
+    both solvers are in the basin of the same local minimum (the NLP has several, see
+    ``docs/performance.md``)."""
+    cfg = k.MPFCConfig(prediction=prediction, solver="sqp", solver_options={"tol": 1e-11, "fallback": "none"})
+    ocp = OCP(cfg, k.lemniscate().family)
+    sqp = SQPBackend(ocp)
+    ref = _tight_ipopt(ocp)
+    rng = np.random.default_rng(1)
+    for w0, p, lx, lg in _warm_problems(cfg, (30, 60, 90)):
+        sol = ref.solve(w0, p, lx, lg)
+        guess = sol.w + 1e-3 * rng.standard_normal(sol.w.size)
+        guess[ocp.x_index[0]] = p[ocp.layout.x0]
+        a = sqp.solve(guess, p, sol.lam_x, sol.lam_g)
+        b = ref.solve(guess, p, sol.lam_x, sol.lam_g)
+        assert a.status == "Solve_Succeeded" and b.success, (a.status, b.status)  # SQP converged, no fallback
+        assert np.max(np.abs(a.w - b.w)) <= 1e-6
+        assert abs(a.cost - b.cost) <= 1e-9 * max(1.0, abs(b.cost))
+
+
+@pytest.mark.parametrize("prediction", ["full", "sampled-speed"])
+def test_sqp_and_ipopt_solutions_are_the_same_kkt_points(prediction: str, nominal_problems: list[tuple]) -> None:
+    """With (6d), (6e) the NLP has several nearby local minima, and from the same guess the
+    active-set SQP and the interior-point IPOPT may end on different ones (docs/performance.md).
+    Each solution is a KKT point of the other solver: warm started there, it stays within 1e-6."""
+    cfg = k.MPFCConfig(prediction=prediction, solver="sqp", solver_options={"tol": 1e-11, "fallback": "none"})
+    ocp = OCP(cfg, k.lemniscate().family)
+    sqp = SQPBackend(ocp)
+    ref = _tight_ipopt(ocp)
+    problems = nominal_problems if prediction == "full" else _warm_problems(cfg, (30, 60))
+    for w0, p, lx, lg in problems:
+        a = sqp.solve(w0, p, lx, lg)
+        b = ref.solve(w0, p, lx, lg)
+        assert a.status == "Solve_Succeeded" and b.success, (a.status, b.status)
+        b_from_a = ref.solve(a.w, p, a.lam_x, a.lam_g)
+        a_from_b = sqp.solve(b.w, p, b.lam_x, b.lam_g)
+        assert b_from_a.success and a_from_b.status == "Solve_Succeeded"
+        assert np.max(np.abs(b_from_a.w - a.w)) <= 1e-6
+        assert np.max(np.abs(a_from_b.w - b.w)) <= 1e-6
+
+
+def test_sqp_gauss_newton_terminal_and_exact_hessians_agree(nominal_problems: list[tuple]) -> None:
+    w0, p, lx, lg = nominal_problems[1]
+    base = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"tol": 1e-11}), k.lemniscate().family))
+    ref = base.solve(w0, p, lx, lg)
+    guess = ref.w + 1e-3 * np.random.default_rng(2).standard_normal(ref.w.size)
+    guess[base.ocp.x_index[0]] = p[base.ocp.layout.x0]
+    for hessian in ("gauss-newton-terminal", "exact"):
+        opts = {"tol": 1e-11, "hessian": hessian, "compile": "never", "fallback": "none"}
+        be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=opts), k.lemniscate().family))
+        res = be.solve(guess, p, ref.lam_x, ref.lam_g)
+        assert res.success, (hessian, res.status)
+        assert np.max(np.abs(res.w - ref.w)) <= 1e-6
+
+
+def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], monkeypatch: pytest.MonkeyPatch) -> None:
+    w0, p, lx, lg = nominal_problems[0]
+    fam = k.lemniscate().family
+    compiled = SQPBackend(OCP(k.MPFCConfig(solver="sqp"), fam))
+    monkeypatch.setenv("KITEMPFC_CC", "none")  # no compiler: compile="auto" must fall back
+    interpreted = SQPBackend(OCP(k.MPFCConfig(solver="sqp"), fam))
+    assert interpreted.compile_report.mode == "interpreted"
+    assert "no C compiler" in interpreted.compile_report.reason
+    a = compiled.solve(w0, p, lx, lg)
+    b = interpreted.solve(w0, p, lx, lg)
+    assert a.success and b.success
+    assert np.max(np.abs(a.w - b.w)) <= 1e-9
+    with pytest.raises(ConfigurationError, match="no C compiler"):
+        SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"compile": "always"}), fam))
+
+
+def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
+    fam = k.lemniscate().family
+    assert k.MPFCConfig().solver == "auto"
+    assert isinstance(make_backend(OCP(k.MPFCConfig(), fam)), SQPBackend)
+    assert isinstance(make_backend(OCP(k.MPFCConfig(solver_options={"ipopt.max_iter": 5}), fam)), IpoptBackend)
+    assert {"auto", "ipopt", "sqp", "rti"} <= set(BACKENDS)
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"bogus": 1}, "unknown solver_options"),
+        ({"hessian": "newton"}, "hessian must be one of"),
+        ({"tol": -1.0}, "tol must be"),
+        ({"max_iter": 0}, "max_iter must be"),
+        ({"compile": "sometimes"}, "compile must be one of"),
+        ({"fallback": "scipy"}, "fallback must be"),
+    ],
+)
+def test_sqp_option_errors(options: dict, match: str) -> None:
+    with pytest.raises(ConfigurationError, match=match):
+        SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=options), k.lemniscate().family))
+
+
+def test_rti_respects_bounds_and_tracks_the_path() -> None:
+    path = k.lemniscate()
+    cfg = k.MPFCConfig(solver="rti", u_gamma_max=3.0)  # a tight steering bound that the transient hits
+    ctrl = k.MPFController(path, config=cfg)
+    assert isinstance(ctrl.backend, RTIBackend)
+    lb, ub = ctrl.ocp.lbw[ctrl.ocp.u_index], ctrl.ocp.ubw[ctrl.ocp.u_index]
+    plans = []
+    solve = ctrl.backend.solve
+
+    def spy(*args):
+        res = solve(*args)
+        plans.append(res.w[ctrl.ocp.u_index])
+        return res
+
+    ctrl.backend.solve = spy
+    res = simulate(ctrl, Q0, [Phase("nominal", path, 15.0)])
+    assert res.success.all()
+    assert set(res.status[1:]) == {"rti"}
+    assert np.all(res.u[:, 0] >= 0.0) and np.all(np.abs(res.u[:, 1]) <= cfg.u_gamma_max)
+    assert np.isclose(np.max(np.abs(res.u[:, 1])), cfg.u_gamma_max)  # the bound is active somewhere
+    for U in plans:
+        assert np.all(lb <= U) and np.all(ub >= U)  # the plans too, exactly
+    late = res.t >= 8.0
+    rms = np.sqrt(np.mean(np.sum(res.e[late] ** 2, axis=1)))
+    assert rms < 0.01
+    fb = ctrl.backend.feedback_time
+    assert np.isfinite(fb) and fb > 0
+
+
+def test_rti_rejects_exact_hessian() -> None:
+    with pytest.raises(ConfigurationError, match="gauss-newton"):
+        RTIBackend(OCP(k.MPFCConfig(solver="rti", solver_options={"hessian": "exact"}), k.lemniscate().family))
+
+
+def _tiny(c: float) -> ca.Function:
+    x = ca.SX.sym("x", 2)
+    return ca.Function("kmpfc_tiny", [x], [ca.sin(x) * c])
+
+
+def test_compiled_cache_builds_reuses_and_rebuilds(tmp_path) -> None:
+    (_f1,), r1 = compile_functions([_tiny(2.0)], "kmpfc_tiny", directory=tmp_path)
+    assert r1.mode == "compiled" and r1.path.startswith(str(tmp_path))
+    (f2,), r2 = compile_functions([_tiny(2.0)], "kmpfc_tiny", directory=tmp_path)
+    assert r2.mode == "cached" and r2.key == r1.key
+    np.testing.assert_allclose(np.asarray(f2([0.3, 0.4])).ravel(), 2.0 * np.sin([0.3, 0.4]), rtol=1e-14)
+    # the problem changes -> the generated code, hence the key, changes -> rebuilt
+    (f3,), r3 = compile_functions([_tiny(3.0)], "kmpfc_tiny", directory=tmp_path)
+    assert r3.mode == "compiled" and r3.key != r1.key
+    np.testing.assert_allclose(np.asarray(f3([0.3, 0.4])).ravel(), 3.0 * np.sin([0.3, 0.4]), rtol=1e-14)
+    # a removed shared object is rebuilt
+    (tmp_path / r1.key / "kmpfc_tiny.so").unlink()
+    _, r4 = compile_functions([_tiny(2.0)], "kmpfc_tiny", directory=tmp_path)
+    assert r4.mode == "compiled"
+    # compilation off
+    (_f5,), r5 = compile_functions([_tiny(2.0)], "kmpfc_tiny", mode="never", directory=tmp_path)
+    assert r5.mode == "interpreted"
+    with pytest.raises(ConfigurationError, match="compile mode"):
+        compile_functions([_tiny(2.0)], "kmpfc_tiny", mode="maybe", directory=tmp_path)  # type: ignore[arg-type]
+
+
+def test_broken_compiler_falls_back(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = tmp_path / "fakecc"
+    fake.write_text("#!/bin/sh\necho 'fake compiler failure' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("KITEMPFC_CC", str(fake))
+    (f,), rep = compile_functions([_tiny(5.0)], "kmpfc_tiny", directory=tmp_path / "cache")
+    assert rep.mode == "interpreted" and "fake compiler failure" in rep.reason
+    np.testing.assert_allclose(np.asarray(f([0.1, 0.2])).ravel(), 5.0 * np.sin([0.1, 0.2]), rtol=1e-14)
+    with pytest.raises(ConfigurationError, match="failed"):
+        compile_functions([_tiny(5.0)], "kmpfc_tiny", mode="always", directory=tmp_path / "cache")
+
+
+def test_buffered_function_matches_plain_call() -> None:
+    x = ca.SX.sym("x", 3)
+    y = ca.SX.sym("y")
+    f = ca.Function("f", [x, y], [ca.vertcat(x * y, ca.sum1(x)), ca.dot(x, x)])
+    bf = BufferedFunction(f)
+    out = bf([1.0, 2.0, 3.0], 2.0)
+    np.testing.assert_allclose(out[0], [2.0, 4.0, 6.0, 6.0])
+    np.testing.assert_allclose(out[1], [14.0])
+    with pytest.raises(ConfigurationError, match="contiguous float64"):
+        BufferedFunction(f, [np.zeros(2)])
