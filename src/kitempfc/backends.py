@@ -342,8 +342,11 @@ class RTIBackend:
       predicted next state.
 
     The result is *not* a converged NLP solution (``status="rti"``). On a cold
-    start (no multipliers given, i.e. no previous plan) the converged Gauss–Newton
-    SQP is run instead, so the iteration starts from a KKT point. Times of the
+    start (no multipliers given, i.e. no previous plan) and when the path
+    parameters change (:meth:`MPFController.set_path`, a jump rather than a
+    small perturbation) the converged Gauss–Newton SQP is run instead
+    (``status="rti-reinit:..."`` after a switch), so the iteration restarts
+    from a KKT point; such a step counts entirely as feedback time. Times of the
     last call: :attr:`feedback_time`, :attr:`preparation_time` [s].
     """
 
@@ -437,12 +440,18 @@ class RTIBackend:
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
         q = self.qp
-        if lam_x0 is None or lam_g0 is None or not self._prepared:
-            res = self._init.solve(w0, p, lam_x0, lam_g0)
-            self.feedback_time = math.nan
+        path = self.ocp.layout.path
+        cold = lam_x0 is None or lam_g0 is None or not self._prepared
+        if cold or not np.array_equal(p[path], self._p_prep[path]):
+            # cold start, or a path switch (a jump, not a small perturbation): converge first
             t0 = time.perf_counter()
+            res = self._init.solve(w0, p, lam_x0, lam_g0)
+            t1 = time.perf_counter()
             self._prepare_next(res.w, p)
-            self.preparation_time = time.perf_counter() - t0
+            self.feedback_time = t1 - t0  # the input is known only after the converged solve
+            self.preparation_time = time.perf_counter() - t1
+            if not cold:
+                res = replace(res, status=f"rti-reinit:{res.status}")
             return res
         t0 = time.perf_counter()
         self.feedback(p)

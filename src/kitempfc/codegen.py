@@ -231,8 +231,8 @@ class BufferedFunction:
         return dict(self._buf.stats())
 
     def __call__(self, *args: NDArray[np.float64] | float) -> list[NDArray[np.float64]]:
-        """Copy ``args`` into the inputs, evaluate, return copies of the outputs."""
+        """Copy ``args`` (1-D arrays or scalars) into the inputs, evaluate, return copies of the outputs."""
         for dst, src in zip(self.inputs, args, strict=False):
-            dst[:] = np.ravel(src) if not np.isscalar(src) else src
+            dst[:] = src  # 1-D arrays of the input's size, or scalars (broadcast)
         self._eval()
         return [o.copy() for o in self.outputs]

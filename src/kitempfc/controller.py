@@ -183,6 +183,7 @@ class MPFController:
         self._f_terminal = BufferedFunction(self.ocp.f_terminal)
         self._f_error = BufferedFunction(self.ocp.f_error)
         self._f_discrete = BufferedFunction(self.ocp.f_discrete)
+        self._build_shift_indices()
         self.fallback_policy = fallback
         self._Qe = np.asarray(self.config.Q_e)
         self._tau: float | None = None
@@ -311,10 +312,11 @@ class MPFController:
     def _clip(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         cfg = self.config
         out = np.array(u, dtype=float).reshape(NU)
-        if not np.all(np.isfinite(out)):
+        a, b = float(out[0]), float(out[1])  # scalar math: cheaper than numpy on two numbers
+        if not (math.isfinite(a) and math.isfinite(b)):
             raise StateError(f"internal error: non-finite input {out} would reach the actuator")
-        out[0] = min(max(out[0], 0.0), cfg.u_tau_max)
-        out[1] = min(max(out[1], -cfg.u_gamma_max), cfg.u_gamma_max)
+        out[0] = min(max(a, 0.0), cfg.u_tau_max)
+        out[1] = min(max(b, -cfg.u_gamma_max), cfg.u_gamma_max)
         return out
 
     def _nominal_rate(self, tau: float, s: float) -> float:
@@ -340,11 +342,36 @@ class MPFController:
             return plan.U[plan.age].copy(), "shifted-plan"
         return np.array([self._nominal_rate(tau0, s0), 0.0]), "nominal-rate"
 
+    def _build_shift_indices(self) -> None:
+        """Index arrays of the one-stage shift of the flat vectors (fast path of :meth:`_initial_guess`)."""
+        ocp, N = self.ocp, self.config.horizon
+        X = np.minimum(np.arange(N + 1) + 1, N)
+        U = np.minimum(np.arange(N) + 1, N - 1)
+        src = np.empty(ocp.n_w, dtype=np.int64)
+        src[ocp.x_index] = ocp.x_index[X]
+        src[ocp.u_index] = ocp.u_index[U]
+        self._shift_w = src  # w_new = w[src]: stage k <- k+1, last stage repeated
+        blocks = (NX * X[:, None] + np.arange(NX)[None, :]).reshape(-1)
+        self._shift_g = np.concatenate([blocks, np.arange(NX * (N + 1), ocp.n_g)])
+        self._heading_idx = ocp.x_index[:, 2]
+
     def _initial_guess(
         self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
         N = self.config.horizon
         plan = self._plan
+        if self.config.warm_start and plan is not None and plan.age == 0:
+            # Fast path of the branch below for the usual one-stage shift (same numbers, ~10x
+            # less Python overhead): index arrays on the flat vectors, one model call for the tail.
+            ocp = self.ocp
+            w = ocp.pack(plan.X, plan.U)[self._shift_w]
+            w[ocp.x_index[N]] = self._f_discrete(w[ocp.x_index[N - 1]], w[ocp.u_index[N - 1]], p)[0]
+            h = self._heading_idx
+            w[h] -= 2 * np.pi * np.round((w[h[0]] - x0[2]) / (2 * np.pi))
+            w[ocp.x_index[0]] = x0
+            lam_x = plan.lam_x[self._shift_w]
+            lam_x[ocp.x_index[0]] = 0.0  # x_0 has no bounds
+            return w, lam_x, plan.lam_g[self._shift_g]
         if self.config.warm_start and plan is not None:
             shift = plan.age + 1
             idx_x = np.minimum(np.arange(N + 1) + shift, N)
