@@ -119,13 +119,13 @@ def initial_states(
 _WORKER: dict[str, Any] = {}
 
 
-def _controller(name: str, horizon: int = 10) -> Any:
-    key = f"{name}/N={horizon}"
+def _controller(name: str, horizon: int = 10, solver: str = "ipopt") -> Any:
+    key = f"{name}/N={horizon}/{solver}"
     if key not in _WORKER:
         from .controller import MPFController
 
         path = lemniscate()
-        base = MPFCConfig(horizon=horizon)
+        base = MPFCConfig(horizon=horizon, solver=solver)
         if name == "terminal":
             _WORKER[key] = MPFController(path, config=base)
         elif name == "penalty-only":
@@ -141,11 +141,12 @@ def _controller(name: str, horizon: int = 10) -> Any:
 def run_one(task: tuple[Any, ...]) -> dict[str, Any]:
     """Simulate one (initial state, controller) pair; returns a row of metrics.
 
-    ``task = (index, q0, controller, duration, threshold[, horizon])``.
+    ``task = (index, q0, controller, duration, threshold[, horizon[, solver]])``.
     """
     idx, q0, name, duration, threshold = task[:5]
     horizon = int(task[5]) if len(task) > 5 else 10
-    ctrl = _controller(name, horizon)
+    solver = str(task[6]) if len(task) > 6 else "ipopt"
+    ctrl = _controller(name, horizon, solver)
     path: Path = _WORKER["path"]
     q0a = np.asarray(q0, dtype=float)
     row: dict[str, Any] = {
@@ -356,7 +357,7 @@ def _write_outputs(
         "# Terminal constraints study",
         "",
         f"{len({r['run'] for r in rows})} initial states (grid {args.grid}, seed {args.seed}), "
-        f"horizon N = {args.horizon}, box spread {args.spread:g}, "
+        f"horizon N = {args.horizon}, MPC solver {args.solver!r}, box spread {args.spread:g}, "
         f"{args.duration:g} s nominal closed-loop runs on the default lemniscate, wind (10, 0) m/s. "
         f"Converged = position error ||(e_theta, e_phi)|| below {args.threshold:g} rad from some time to the end. "
         "Medians over runs unless stated; IAE = integral of the error over the run.",
@@ -695,6 +696,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the grid jitter (default 0)")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--horizon", type=int, default=10, help="MPC horizon N (default 10, the paper's)")
+    parser.add_argument(
+        "--solver",
+        default="ipopt",
+        help="NLP back end of the MPC (default ipopt, the paper's solver; 'auto' = MPFCConfig's default)",
+    )
     parser.add_argument("--spread", type=float, default=1.0, help="scale of the initial-state box (default 1)")
     parser.add_argument(
         "--controllers",
@@ -742,7 +748,7 @@ def run(args: argparse.Namespace) -> int:
     # expensive MPC runs first so that the two workers stay balanced
     order = {"terminal": 0, "penalty-only": 1, "vector-field": 2}
     tasks = [
-        (i, tuple(q), c, float(args.duration), float(args.threshold), int(args.horizon))
+        (i, tuple(q), c, float(args.duration), float(args.threshold), int(args.horizon), str(args.solver))
         for c in sorted(names, key=lambda n: order[n])
         for i, q in enumerate(q0s)
     ]
