@@ -370,15 +370,13 @@ class RTIBackend:
         self._init = SQPBackend(ocp, condensed=self.qp)  # converged GN-SQP on the same compiled functions
         q, o = self.qp, self.qp.o
         po = q.prep.outputs
-        n_p, n_u, n_A, n_w = ocp.layout.size, q.n_u, q.n_A, q.n_w
-        self._dg = po[o["dg_dp"]].reshape(n_p, n_u).T
-        self._dlb = po[o["dlbA_dp"]].reshape(n_p, n_A).T
-        self._dub = po[o["dubA_dp"]].reshape(n_p, n_A).T
+        n_p, n_w = ocp.layout.size, q.n_w
+        self._w_u0 = np.zeros(NU)
+        if self.qp.fb is None:  # pragma: no cover - built with sensitivities=True
+            raise SolverError("RTI needs the feedback function of the condensed QP")
+        self._fb = self.qp.fb
         self._dm = po[o["dm_dp"]].reshape(n_p, n_w).T
         self._m = po[o["m"]]
-        self._g0 = np.zeros(n_u)
-        self._lb0 = np.zeros(n_A)
-        self._ub0 = np.zeros(n_A)
         self._m0 = np.zeros(n_w)
         self._p_prep = np.zeros(n_p)
         self._dp = np.zeros(n_p)
@@ -412,25 +410,27 @@ class RTIBackend:
         q.w[:] = w
         q.p[:] = p
         q.prep.eval()
-        self._g0[:] = q.gvec
-        self._lb0[:] = q.lbA
-        self._ub0[:] = q.ubA
+        fb_in = self._fb.inputs
+        fb_in[1][:] = p
+        fb_in[2][:] = q.gvec
+        fb_in[3][:] = q.lbA
+        fb_in[4][:] = q.ubA
         self._m0[:] = self._m
         self._p_prep[:] = p
+        self._w_u0[:] = w[self._u0]
         self._prepared = True
 
     def feedback(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase)."""
-        q = self.qp
-        dp = self._dp
-        np.subtract(p, self._p_prep, out=dp)
-        h = dp[self._heading]
-        dp[self._heading] = h - 2.0 * math.pi * round(h / (2.0 * math.pi))  # heading on the prepared branch
-        np.add(self._g0, self._dg @ dp, out=q.gvec)
-        np.add(self._lb0, self._dlb @ dp, out=q.lbA)
-        np.add(self._ub0, self._dub @ dp, out=q.ubA)
-        q.qp.eval()
-        return q.w[self._u0] + q.qp_x[:NU]
+        """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase).
+
+        Two compiled calls: the first-order update of the QP vectors (written in place into
+        the QP's inputs) and the QP itself.
+        """
+        fb = self._fb
+        fb.inputs[0][:] = p
+        fb.eval()
+        self.qp.qp.eval()
+        return self._w_u0 + self.qp.qp_x[:NU]
 
     def solve(
         self,
@@ -458,7 +458,10 @@ class RTIBackend:
         t1 = time.perf_counter()
         ok = math.isfinite(q.qp_cost[0])
         # expansion of the full step (m corrected for dp as well), then the next preparation
-        np.add(self._m0, self._dm @ self._dp, out=self._m)
+        dp = np.subtract(p, self._p_prep, out=self._dp)
+        h = dp[self._heading]
+        dp[self._heading] = h - 2.0 * math.pi * math.floor(h / (2.0 * math.pi) + 0.5)
+        np.add(self._m0, self._dm @ dp, out=self._m)
         q.expand.eval()
         w = q.w_new.copy()
         w[self._x0_slice] = p[self._x0_slice]

@@ -196,12 +196,17 @@ class BufferedFunction:
     Parameters
     ----------
     f : casadi.Function
-    inputs : sequence of ndarray or None, optional
-        Arrays to bind as inputs (shared with another buffered function, e.g.
-        the outputs of a previous stage); ``None`` entries are allocated.
+    inputs, outputs : sequence of ndarray or None, optional
+        Arrays to bind as inputs / outputs (shared with another buffered
+        function, e.g. the outputs of a previous stage); ``None`` entries are allocated.
     """
 
-    def __init__(self, f: ca.Function, inputs: Sequence[NDArray[np.float64] | None] | None = None) -> None:
+    def __init__(
+        self,
+        f: ca.Function,
+        inputs: Sequence[NDArray[np.float64] | None] | None = None,
+        outputs: Sequence[NDArray[np.float64] | None] | None = None,
+    ) -> None:
         self.function = f
         given = list(inputs) if inputs is not None else []
         given += [None] * (f.n_in() - len(given))
@@ -215,7 +220,18 @@ class BufferedFunction:
                     f"input {i} of {f.name()} must be a contiguous float64 array of size {f.nnz_in(i)}"
                 )
             self.inputs.append(arr)
-        self.outputs: list[NDArray[np.float64]] = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        given_out = list(outputs) if outputs is not None else []
+        given_out += [None] * (f.n_out() - len(given_out))
+        self.outputs: list[NDArray[np.float64]] = []
+        for i in range(f.n_out()):
+            arr = given_out[i]
+            if arr is None:
+                arr = np.zeros(f.nnz_out(i))
+            if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != f.nnz_out(i):
+                raise ConfigurationError(
+                    f"output {i} of {f.name()} must be a contiguous float64 array of size {f.nnz_out(i)}"
+                )
+            self.outputs.append(arr)
         self._buf, self._eval = f.buffer()
         for i, arr in enumerate(self.inputs):
             self._buf.set_arg(i, memoryview(arr))

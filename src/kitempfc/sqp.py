@@ -171,7 +171,7 @@ class CondensedQP:
     ----------
     prep : BufferedFunction
         Inputs ``(w, p, lam_g, lam_x)``; outputs ``(H, g, A, lbA, ubA, lbU, ubU,
-        M, m, HM, hm, Jt, Ablk, f, kkt[, dg/dp, dlbA/dp, dubA/dp, dm/dp])`` (dense, column-major).
+        M, m, HM, hm, Jt, Ablk, f, kkt, gf, viol[, d(g, lbA)/dp, dm/dp])`` (dense, column-major).
     qp : BufferedFunction
         DAQP ``conic`` whose ``h, g, a, lba, uba, lbx, ubx`` are the prep outputs.
     expand : BufferedFunction
@@ -308,13 +308,9 @@ class CondensedQP:
         names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk"]
         names += ["f", "kkt", "gf", "viol"]
         if sensitivities:
-            outs += [
-                _dense(ca.jacobian(gc, p)),
-                _dense(ca.jacobian(lbA_e, p)),
-                _dense(ca.jacobian(ubA_e, p)),
-                _dense(ca.jacobian(m, p)),
-            ]
-            names += ["dg_dp", "dlbA_dp", "dubA_dp", "dm_dp"]
+            # d(g, lbA)/dp stacked (ubA - lbA does not depend on p: one matrix serves both bounds)
+            outs += [_dense(ca.jacobian(ca.vertcat(gc, lbA_e), p)), _dense(ca.jacobian(m, p))]
+            names += ["dqp_dp", "dm_dp"]
         tag = {"exact": "ex", "gauss-newton": "gn", "gauss-newton-terminal": "gt"}[hessian]
         prep_f = ca.Function(f"kmpfc_prep_{tag}", [w, p, lam_g, lam_x], outs, ["w", "p", "lam_g", "lam_x"], names)
 
@@ -352,9 +348,27 @@ class CondensedQP:
             [w_new, lam_g_new, lx],
         )
         merit_f = ca.Function(f"kmpfc_merit_{tag}", [w, p], [J, viol], ["w", "p"], ["f", "viol"])
-        (prep_f, expand_f, merit_f), self.report = compile_functions(
-            [prep_f, expand_f, merit_f], f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile
-        )
+        funcs = [prep_f, expand_f, merit_f]
+        if sensitivities:
+            # RTI feedback: QP vector data at p from the data prepared at p_prep (first order),
+            # the heading difference wrapped to the prepared branch
+            n_p = ocp.layout.size
+            s_p, s_pp = ca.SX.sym("p", n_p), ca.SX.sym("p_prep", n_p)
+            s_g0, s_lb0, s_ub0 = ca.SX.sym("g0", n_u), ca.SX.sym("lb0", n_A), ca.SX.sym("ub0", n_A)
+            s_D = ca.SX.sym("D", n_u + n_A, n_p)
+            dp = s_p - s_pp
+            ih = ocp.layout.x0.start + 2
+            dp[ih] = dp[ih] - 2 * math.pi * ca.floor(dp[ih] / (2 * math.pi) + 0.5)
+            d = ca.mtimes(s_D, dp)
+            fb_f = ca.Function(
+                f"kmpfc_feedback_{tag}",
+                [s_p, s_pp, s_g0, s_lb0, s_ub0, s_D],
+                [s_g0 + d[:n_u], s_lb0 + d[n_u:], s_ub0 + d[n_u:]],
+            )
+            funcs.append(fb_f)
+        funcs, self.report = compile_functions(funcs, f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile)
+        prep_f, expand_f, merit_f = funcs[:3]
+        self._fb_function = funcs[3] if sensitivities else None
 
         self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
         self.prep = BufferedFunction(prep_f)
@@ -401,6 +415,14 @@ class CondensedQP:
         self.ubA = po[self.o["ubA"]]
         self.gvec = po[self.o["g"]]
         self.b_rows = np.asarray(b_rows, dtype=np.int64)
+        self.fb: BufferedFunction | None = None
+        if self._fb_function is not None:
+            # inputs p, p_prep, g0, lb0, ub0 allocated here; D is the prep output; results go to the QP
+            self.fb = BufferedFunction(
+                self._fb_function,
+                [None, None, None, None, None, po[self.o["dqp_dp"]]],
+                [self.gvec, self.lbA, self.ubA],
+            )
         self.n_rho_tries = 0
         self.last_convexify = ""
         self.t_rows = np.asarray(t_rows, dtype=np.int64)
