@@ -252,7 +252,7 @@ class SQPBackend:
         kkt = qp.kkt
         for it in range(max_iter + 1):
             qp.prep.eval()
-            err = max(kkt[0], kkt[1], kkt[2])
+            err = float(kkt[3])
             if err <= tol:
                 self.last_kkt = err
                 w = qp.w.copy()
@@ -268,7 +268,7 @@ class SQPBackend:
                     status="Solve_Succeeded",
                     iterations=it,
                 )
-            if err < self._best_err:
+            if err < self._best_err and err < 1e-2:  # only a near-converged iterate helps the fallback
                 self._best_err = err
                 np.copyto(self._best_w, qp.w)
                 np.copyto(self._best_lam_x, qp.lam_x)
@@ -304,26 +304,27 @@ class SQPBackend:
         tried first: close to a solution the search costs one merit evaluation.
         """
         qp = self.qp
-        lam_max = max(float(np.max(np.abs(qp.lam_g_new))), float(np.max(np.abs(qp.lam_x_new))))
+        lam_max, gdz, f_new, v_new = qp.ls_data.tolist()  # computed with the step by ``expand``
         self._nu = max(self._nu, 1.01 * lam_max + 1e-8)
         nu = self._nu
-        dz = qp.w_new - qp.w
         v0 = float(qp.viol[0])
         hist = self._merit_hist
         hist.append((float(qp.f[0]), v0))
         if len(hist) > 5:
             del hist[0]
         phi0 = max(f + nu * v for f, v in hist)
-        slope = float(qp.gf @ dz) - nu * v0  # directional derivative of the merit along the SQP step
+        slope = min(gdz - nu * v0, 0.0)  # directional derivative of the merit along the SQP step
+        if f_new + nu * v_new <= phi0 + 1e-4 * slope:
+            return 1.0
+        dz = qp.w_new - qp.w
         alpha = 1.0
-        np.copyto(qp.w_trial, qp.w_new)
         for _ in range(20):
-            qp.merit.eval()
-            if qp.merit_f[0] + nu * qp.merit_viol[0] <= phi0 + 1e-4 * alpha * min(slope, 0.0):
-                return alpha
             alpha *= 0.5
             np.multiply(dz, alpha, out=qp.w_trial)
             qp.w_trial += qp.w
+            qp.merit.eval()
+            if qp.merit_f[0] + nu * qp.merit_viol[0] <= phi0 + 1e-4 * alpha * slope:
+                return alpha
         return alpha
 
 

@@ -78,6 +78,7 @@ class _Probe:
     feedback: list[float] = field(default_factory=list)
     preparation: list[float] = field(default_factory=list)
     u_violation: float = 0.0
+    reinit: int = 0
 
     def __post_init__(self) -> None:
         self._solve = self.backend.solve
@@ -90,8 +91,11 @@ class _Probe:
     def solve(self, *args: Any) -> BackendResult:
         res = self._solve(*args)
         if isinstance(self.backend, RTIBackend):
-            self.feedback.append(self.backend.feedback_time)
-            self.preparation.append(self.backend.preparation_time)
+            if res.status == "rti":  # a real-time iteration (not a cold start or a re-initialisation)
+                self.feedback.append(self.backend.feedback_time)
+                self.preparation.append(self.backend.preparation_time)
+            else:
+                self.reinit += 1
         u = res.w[self._u_idx]
         if np.all(np.isfinite(u)):
             viol = float(np.max(np.maximum(self._lb - u, 0.0) + np.maximum(u - self._ub, 0.0)))
@@ -164,6 +168,8 @@ def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps:
     if isinstance(be, RTIBackend):
         row["feedback"] = _stats(np.asarray(probe.feedback))
         row["preparation"] = _stats(np.asarray(probe.preparation))
+        row["rti_reinit_steps"] = probe.reinit
+        row["rti_step_total"] = _stats(np.asarray(probe.feedback) + np.asarray(probe.preparation))
         row["compile"] = be.compile_report.mode
     return row
 
@@ -311,11 +317,14 @@ def run(args: argparse.Namespace) -> int:
             rel = 100 * r.get("rms_vs_sqp", math.nan)
             rel5 = 100 * r.get("rms_after_5s_vs_sqp", math.nan)
             extra.append(
-                f"- {r['scenario']}: RTI step (feedback + preparation) mean {_fmt_us(r['solve_warm']['mean'])} µs, "
-                f"median {_fmt_us(r['solve_warm']['median'])} µs; feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
+                f"- {r['scenario']}: RTI back-end step (feedback + preparation) mean "
+                f"{_fmt_us(r['rti_step_total']['mean'])} µs, median {_fmt_us(r['rti_step_total']['median'])} µs "
+                f"(controller step incl. warm-start bookkeeping: mean {_fmt_us(r['solve_warm']['mean'])} µs); "
+                f"feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
                 f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
                 f"(after 5 s {rel5:+.1f} %); "
-                f"max input-bound violation: plan {r['u_violation_plan']:.2g}, applied {r['u_violation_applied']:.2g}"
+                f"max input-bound violation: plan {r['u_violation_plan']:.2g}, applied {r['u_violation_applied']:.2g}; "
+                f"{r['rti_reinit_steps']} cold/re-initialisation steps (converged SQP) excluded from the RTI timings"
             )
     if floor:
         extra.append(

@@ -175,8 +175,8 @@ class CondensedQP:
     qp : BufferedFunction
         DAQP ``conic`` whose ``h, g, a, lba, uba, lbx, ubx`` are the prep outputs.
     expand : BufferedFunction
-        Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U)`` (prep and QP outputs);
-        outputs ``(w_new, lam_g, lam_x)``.
+        Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U, gf, p)`` (prep and QP outputs);
+        outputs ``(w_new, lam_g, lam_x, line-search data)``.
     report : CompileReport
     """
 
@@ -300,6 +300,7 @@ class CondensedQP:
             )
         )
         kkt = ca.vertcat(stat, prim, ca.fmax(comp_g, comp_x))
+        kkt = ca.vertcat(kkt, ca.mmax(kkt))  # the three parts and their maximum
         # l1 infeasibility (for the exact-penalty merit function of the line search)
         viol = ca.sum1(ca.fmax(ca.fmax(lbg_c - g, g - ubg_c), 0)) + ca.sum1(ca.fmax(ca.fmax(lbw_c - w, w - ubw_c), 0))
 
@@ -342,12 +343,18 @@ class CondensedQP:
             lam[k] = ca.mtimes(Ak.T, lam[k + 1]) - r[list(ocp.x_index[k])]
         lam_g_new = ca.vertcat(*lam, lt)
         w_new = s_w + ca.mtimes(s_M, s_du) + s_m
+        # line-search data of the full step, in the same call: largest multiplier, gf'dz, merit terms at w_new
+        merit_f = ca.Function(f"kmpfc_merit_{tag}", [w, p], [J, viol], ["w", "p"], ["f", "viol"])
+        s_gf = ca.SX.sym("gf", n_w)
+        s_p = ca.SX.sym("p", ocp.layout.size)
+        f_new, viol_new = merit_f(w_new, s_p)
+        lam_max = ca.fmax(ca.mmax(ca.fabs(lam_g_new)), ca.mmax(ca.fabs(lx)))
+        ls_data = ca.vertcat(lam_max, ca.dot(s_gf, w_new - s_w), f_new, viol_new)
         expand_f = ca.Function(
             f"kmpfc_expand_{tag}",
-            [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU],
-            [w_new, lam_g_new, lx],
+            [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU, s_gf, s_p],
+            [w_new, lam_g_new, lx, ls_data],
         )
-        merit_f = ca.Function(f"kmpfc_merit_{tag}", [w, p], [J, viol], ["w", "p"], ["f", "viol"])
         funcs = [prep_f, expand_f, merit_f]
         if sensitivities:
             # RTI feedback: QP vector data at p from the data prepared at p_prep (first order),
@@ -403,6 +410,8 @@ class CondensedQP:
                 self.qp_x,
                 qo[qp_f.index_out("lam_a")],
                 qo[qp_f.index_out("lam_x")],
+                po[self.o["gf"]],
+                self.prep.inputs[1],
             ],
         )
         # views used in the loops
@@ -433,6 +442,7 @@ class CondensedQP:
         self.merit_f, self.merit_viol = self.merit.outputs
         eo = self.expand.outputs
         self.w_new, self.lam_g_new, self.lam_x_new = eo[0], eo[1], eo[2]
+        self.ls_data = eo[3]  # (max |lambda_QP|, gf'dz, f(w_new), |c(w_new)|_1)
 
     @property
     def compile_report(self) -> CompileReport:
