@@ -168,7 +168,7 @@ class SQPBackend:
         self.n_fallbacks = 0
         self.last_kkt = math.nan
         self._nu = 0.0
-        self._merit_hist = []
+        self._merit_hist: list[tuple[float, float]] = []
         self._best_err = math.inf
         self._best_w = np.zeros(self.qp.n_w)
         self._best_lam_x = np.zeros(self.qp.n_w)
@@ -246,7 +246,7 @@ class SQPBackend:
             max_iter = opts.cold_max_iter
         exact = opts.hessian != "gauss-newton"  # may be indefinite: convexify
         self._nu = 0.0
-        self._merit_hist: list[tuple[float, float]] = []
+        self._merit_hist = []
         self._best_err = math.inf
         tol = opts.tol
         kkt = qp.kkt

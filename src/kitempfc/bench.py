@@ -301,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
     meta = {
         "machine": platform.platform(),
         "python": platform.python_version(),
-        "casadi": ca.__version__,
+        "casadi": ca.CasadiMeta.version(),
         "cpus": os.cpu_count(),
         "load_before": load0,
         "load_after": load1,

@@ -104,7 +104,7 @@ def _code_key(source: str, compiler: str) -> str:
     h.update(source.encode())
     h.update(compiler.encode())
     h.update(" ".join(CFLAGS).encode())
-    h.update(ca.__version__.encode())
+    h.update(ca.CasadiMeta.version().encode())
     return h.hexdigest()[:20]
 
 
@@ -234,9 +234,9 @@ class BufferedFunction:
             self.outputs.append(arr)
         self._buf, self._eval = f.buffer()
         for i, arr in enumerate(self.inputs):
-            self._buf.set_arg(i, memoryview(arr))
+            self._buf.set_arg(i, memoryview(arr))  # type: ignore[call-arg, arg-type]  # SWIG: (buffer, size) in one
         for i, arr in enumerate(self.outputs):
-            self._buf.set_res(i, memoryview(arr))
+            self._buf.set_res(i, memoryview(arr))  # type: ignore[call-arg, arg-type]
 
     def eval(self) -> None:
         """Evaluate on the bound arrays."""

@@ -18,13 +18,15 @@ by sequential quadratic programming on its **condensed** QP:
   arrays that are chained (the outputs of one stage *are* the inputs of the
   next), so a Python-level SQP iteration costs a few microseconds of overhead.
 
-:class:`SQPBackend` (``solver="sqp"``) iterates full steps from the warm start
-until the KKT residual (stationarity, primal feasibility, complementarity,
-infinity norms) is below ``tol``; the exact Hessian of the Lagrangian is used
-(shifted to positive definiteness when the condensed Hessian is not) or the
-Gauss–Newton one. If it does not converge in ``max_iter`` iterations it falls
-back to IPOPT from the same guess, so the result is always a converged KKT
-point when one is found.
+:class:`SQPBackend` (``solver="sqp"``) iterates from the warm start until the
+KKT residual (stationarity, primal feasibility, complementarity, infinity
+norms) is below ``tol``, with a non-monotone Armijo line search on the l1
+merit function. The default Hessian is Gauss–Newton; the exact Hessian of the
+Lagrangian (made positive definite by :meth:`CondensedQP.convexify`) and
+Gauss–Newton plus the curvature of the terminal constraints are options. If
+the SQP does not converge in ``max_iter`` iterations it falls back to IPOPT
+(warm started from its best iterate), so the result is a converged KKT point
+whenever one is found.
 
 :class:`RTIBackend` (``solver="rti"``) is the real-time iteration of Diehl et
 al.: one SQP iteration per sample with a Gauss–Newton Hessian, split into a
@@ -63,12 +65,13 @@ class SQPOptions:
 
     Parameters
     ----------
-    hessian : {"exact", "gauss-newton"}
+    hessian : {"gauss-newton", "gauss-newton-terminal", "exact"}
         Hessian of the QP. Default ``"gauss-newton"`` (positive semidefinite, no
-        multipliers needed; linear but fast convergence here). ``"exact"`` uses the
-        Hessian of the Lagrangian, made positive definite by :meth:`CondensedQP.convexify`;
-        it currently converges *slower* on this problem (see ``docs/performance.md``).
-        RTI always uses Gauss–Newton.
+        multipliers needed; linear convergence, ~7-8 iterations per warm-started step).
+        ``"gauss-newton-terminal"`` adds the exact curvature of (6d), (6e); ``"exact"``
+        is the Hessian of the Lagrangian. Both are made positive definite by
+        :meth:`CondensedQP.convexify` and are currently *slower* on this problem
+        (see ``docs/performance.md``). RTI always uses Gauss–Newton.
     tol : float
         KKT tolerance (infinity norm of stationarity, primal infeasibility and
         complementarity), > 0. Default 1e-6.
@@ -160,7 +163,7 @@ class CondensedQP:
     Parameters
     ----------
     ocp : OCP
-    hessian : {"exact", "gauss-newton"}
+    hessian : {"gauss-newton", "gauss-newton-terminal", "exact"}
     regularization : float
     sensitivities : bool
         Also output the derivative of the QP vector data with respect to ``p``
@@ -336,7 +339,7 @@ class CondensedQP:
         r = ca.mtimes(s_HM, s_du) + s_hm + lx
         if t_rows:
             r = r + ca.mtimes(s_Jt.T, lt)
-        lam = [None] * (N + 1)
+        lam: list[Any] = [None] * (N + 1)
         lam[N] = -r[list(ocp.x_index[N])]
         for k in range(N - 1, -1, -1):
             Ak = s_A[:, NX * k : NX * (k + 1)]
