@@ -228,3 +228,26 @@ def test_buffered_function_matches_plain_call() -> None:
     np.testing.assert_allclose(out[1], [14.0])
     with pytest.raises(ConfigurationError, match="contiguous float64"):
         BufferedFunction(f, [np.zeros(2)])
+
+
+def test_bench_quick_smoke(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+    import json
+
+    from kitempfc import bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["--quick", "--out", str(tmp_path)])
+    assert bench.run(args) == 0
+    data = json.loads((tmp_path / "bench.json").read_text())
+    rows = {r["config"]: r for r in data["rows"]}
+    assert set(rows) == {"plain", "ipopt", "sqp", "rti"}
+    assert all(rows[c]["success_rate"] == 1.0 for c in ("ipopt", "sqp", "rti"))
+    assert rows["plain"]["success_rate"] >= 0.9  # IPOPT with default options, cold: an occasional failure
+    assert rows["sqp"]["ratio_median"] > 1.0 and rows["rti"]["feedback"]["median"] > 0
+    assert data["floor"]["per_iteration_us"] > 0
+    assert "| nominal | sqp |" in (tmp_path / "bench.md").read_text()
+    assert "| nominal | rti |" in capsys.readouterr().out
+    with pytest.raises(ConfigurationError, match="unknown bench configuration"):
+        bench.run(parser.parse_args(["--quick", "--configs", "nope", "--out", str(tmp_path)]))

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from .backends import BackendResult, RTIBackend, SQPBackend
 from .codegen import BufferedFunction, compile_functions
 from .controller import MPFController
+from .errors import ConfigurationError
 from .problem import MPFCConfig
 from .scenarios import get_scenario
 from .simulate import Plant, simulate
@@ -276,7 +277,11 @@ def run(args: argparse.Namespace) -> int:
     quick = bool(getattr(args, "quick", False))
     reps = 1 if quick else max(1, int(getattr(args, "reps", 3)))
     scen = list(getattr(args, "scenarios", None) or (("nominal",) if quick else SCENARIO_NAMES))
-    names = list(getattr(args, "configs", None) or ("plain", "ipopt", "sqp", "rti"))
+    allowed = ("plain", "ipopt", "sqp", "rti")
+    names = list(getattr(args, "configs", None) or allowed)
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        raise ConfigurationError(f"unknown bench configuration(s) {bad}; allowed: {', '.join(allowed)}")
     load0 = os.getloadavg()
     t_start = time.perf_counter()
     rows: list[dict[str, Any]] = []
