@@ -83,7 +83,7 @@ def convergence_time(t: NDArray[np.float64], pos_err: NDArray[np.float64], thres
 
 
 def initial_states(
-    grid: tuple[int, int, int] = (6, 5, 5), seed: int = 0, path: Path | None = None, spread: float = 1.0
+    grid: tuple[int, int, int] = (5, 4, 5), seed: int = 0, path: Path | None = None, spread: float = 1.0
 ) -> NDArray[np.float64]:
     """Grid of initial states ``(theta, phi, gamma)`` around the lemniscate, jittered by ``seed``.
 
@@ -690,7 +690,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the study's command-line options to ``parser``."""
     parser.add_argument("--out", default="results/study", help="output directory (default results/study)")
     parser.add_argument("--quick", action="store_true", help="small grid (2x2x2) and 5 s runs, for smoke tests")
-    parser.add_argument("--grid", default="6x5x5", help="initial-state grid theta x phi x gamma (default 6x5x5)")
+    parser.add_argument("--grid", default="5x4x5", help="initial-state grid theta x phi x gamma (default 5x4x5)")
     parser.add_argument("--duration", type=float, default=20.0, help="run length [s] (default 20)")
     parser.add_argument("--threshold", type=float, default=THRESHOLD, help="convergence threshold [rad] (0.01)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the grid jitter (default 0)")
