@@ -416,7 +416,7 @@ def _plot_distributions(out: str, rows: list[dict[str, Any]], duration: float) -
         y = np.arange(x.size) / (x.size - 1)
         style = {"terminal": "-", "penalty-only": "--", "vector-field": ":"}[name]
         axes[0].step(np.minimum(x, duration * 1.05), y, where="post", label=name, color=colors[name], ls=style, lw=1.6)
-        axes[1].hist(tc[np.isfinite(tc)], bins=30, range=(0, duration), alpha=0.5, label=name, color=colors[name])
+        axes[1].hist(tc[np.isfinite(tc)], bins=40, range=(0, duration), alpha=0.5, label=name, color=colors[name])
     axes[0].set(xlabel="convergence time [s]", ylabel="fraction of runs converged", xlim=(0, duration * 1.05))
     axes[0].set_title("ECDF of the convergence time")
     axes[0].legend()
@@ -432,7 +432,9 @@ def _plot_distributions(out: str, rows: list[dict[str, Any]], duration: float) -
             he.append(by[(i, "terminal")]["heading_error0"])
     if a:
         sc = axes[2].scatter(b, a, c=he, cmap="viridis", s=14, vmin=0, vmax=math.pi)
-        axes[2].plot([0, duration], [0, duration], "k--", lw=0.8)
+        lim = 1.08 * max(max(a), max(b), 0.5)
+        axes[2].plot([0, lim], [0, lim], "k--", lw=0.8)
+        axes[2].set(xlim=(0, lim), ylim=(0, lim))
         fig.colorbar(sc, ax=axes[2], label="initial heading error [rad]")
     axes[2].set(xlabel="t_conv penalty-only [s]", ylabel="t_conv terminal [s]")
     axes[2].set_title("paired (same initial state; capped at run length)")
