@@ -312,8 +312,24 @@ class CondensedQP:
         names = ["H", "g", "A", "lbA", "ubA", "lbU", "ubU", "M", "m", "HM", "hm", "Jt", "Ablk"]
         names += ["f", "kkt", "gf", "viol"]
         if sensitivities:
-            # d(g, lbA)/dp stacked (ubA - lbA does not depend on p: one matrix serves both bounds)
-            outs += [_dense(ca.jacobian(ca.vertcat(gc, lbA_e), p)), _dense(ca.jacobian(m, p))]
+            # Tangential predictor of the QP vectors in p with the QP *matrices* frozen (A_k, B_k, M,
+            # H as prepared): dm/dp by the linear recursion of the defects, then
+            # d(g)/dp = M'(H dm/dp + d(grad f)/dp), d(lbA)/dp = -(d(rows)/dp); ubA - lbA does not
+            # depend on p, so one stacked matrix serves both bounds. No second derivatives of the model.
+            n_p = ocp.layout.size
+            Jgp = ca.jacobian(g, p)
+            dxp = -Jgp[0:NX, :]
+            dm_parts = []
+            for k in range(N):
+                dm_parts += [dxp, ca.SX.zeros(NU, n_p)]
+                dxp = ca.mtimes(A_blocks[k], dxp) - Jgp[NX * (k + 1) : NX * (k + 2), :]
+            dm_parts.append(dxp)
+            dm_dp = ca.vertcat(*dm_parts)
+            dgc_dp = ca.mtimes(M.T, ca.mtimes(H, dm_dp) + ca.jacobian(gf, p))
+            d_rows = [-dm_dp[b_rows, :]]
+            if t_rows:
+                d_rows.append(-(Jgp[t_rows, :] + ca.mtimes(Jt, dm_dp)))
+            outs += [_dense(ca.vertcat(dgc_dp, *d_rows)), _dense(dm_dp)]
             names += ["dqp_dp", "dm_dp"]
         tag = {"exact": "ex", "gauss-newton": "gn", "gauss-newton-terminal": "gt"}[hessian]
         prep_f = ca.Function(f"kmpfc_prep_{tag}", [w, p, lam_g, lam_x], outs, ["w", "p", "lam_g", "lam_x"], names)
