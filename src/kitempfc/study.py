@@ -315,6 +315,10 @@ def summarize(rows: list[dict[str, Any]], duration: float) -> tuple[list[dict[st
     return summary, paired
 
 
+def _pstr(p: float) -> str:
+    return f"{p:.4f}" if math.isfinite(p) else "n/a (fewer than 10 non-zero differences)"
+
+
 def verdict(paired: dict[str, Any], summary: list[dict[str, Any]]) -> str:
     """Plain-language verdict on "terminal constraints significantly improve the convergence rates"."""
     if not paired.get("pairs"):
@@ -331,7 +335,7 @@ def verdict(paired: dict[str, Any], summary: list[dict[str, Any]]) -> str:
     return (
         f"{head} (median paired difference terminal - penalty-only = {md:+.2f} s, "
         f"{paired['faster']} faster / {paired['slower']} slower / {paired['equal']} equal within one sample, "
-        f"Wilcoxon p = {_fmt(p, 3)})."
+        f"Wilcoxon p = {_pstr(p)})."
     )
 
 
@@ -384,7 +388,7 @@ def _write_outputs(
             f"median ratio {paired['median_ratio']:.2f} (non-converged runs counted as {args.duration:g} s)",
             f"- converged only with terminal constraints: {paired['only_terminal_converged']}, "
             f"only without: {paired['only_penalty_converged']}",
-            f"- Wilcoxon signed-rank p = {_fmt(paired.get('wilcoxon_p', math.nan), 4)}",
+            f"- Wilcoxon signed-rank p = {_pstr(paired.get('wilcoxon_p', math.nan))}",
             f"- integrated position error (IAE): terminal lower by > 1 % in {paired.get('iae_lower', 0)} pairs, "
             f"higher in {paired.get('iae_higher', 0)}; median relative difference "
             f"{100 * paired.get('iae_median_rel', math.nan):+.2f} %, largest |difference| "
