@@ -326,14 +326,14 @@ def verdict(paired: dict[str, Any], summary: list[dict[str, Any]]) -> str:
     md = paired["median_diff"]
     p = paired.get("wilcoxon_p", math.nan)
     sig = math.isfinite(p) and p < 0.05
-    if md < -0.1 and sig and paired["faster"] > paired["slower"]:
-        head = "The claim holds in this study"
-    elif md > 0.1 and sig and paired["slower"] > paired["faster"]:
+    if sig and paired["faster"] > paired["slower"]:
+        head = "The claim holds in this study: the terminal constraints speed up convergence"
+    elif sig and paired["slower"] > paired["faster"]:
         head = "The claim does not hold in this study: the terminal constraints slow convergence"
     else:
         head = "The claim is not supported by this study: no significant difference in convergence time"
     return (
-        f"{head} (median paired difference terminal - penalty-only = {md:+.2f} s, "
+        f"{head} (median paired difference terminal - penalty-only = {md:+.2f} s, mean {paired['mean_diff']:+.2f} s, "
         f"{paired['faster']} faster / {paired['slower']} slower / {paired['equal']} equal within one sample, "
         f"Wilcoxon p = {_pstr(p)})."
     )
