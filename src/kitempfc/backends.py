@@ -371,18 +371,18 @@ class RTIBackend:
         self._init = SQPBackend(ocp, condensed=self.qp)  # converged GN-SQP on the same compiled functions
         q, o = self.qp, self.qp.o
         po = q.prep.outputs
-        n_p, n_w = ocp.layout.size, q.n_w
+        n_p = ocp.layout.size
         self._w_u0 = np.zeros(NU)
         if self.qp.fb is None:  # pragma: no cover - built with sensitivities=True
             raise SolverError("RTI needs the feedback function of the condensed QP")
         self._fb = self.qp.fb
-        self._dm = po[o["dm_dp"]].reshape(n_p, n_w).T
+        if self.qp.m_update is None:  # pragma: no cover - built with sensitivities=True
+            raise SolverError("RTI needs the m-update function of the condensed QP")
+        self._mu = self.qp.m_update
         self._m = po[o["m"]]
-        self._m0 = np.zeros(n_w)
         self._p_prep = np.zeros(n_p)
-        self._dp = np.zeros(n_p)
         self._prepared = False
-        self._heading = ocp.layout.x0.start + 2
+        self._path_slice = ocp.layout.path
         N = ocp.config.horizon
         stride = NX + NU
         # shift of the stage-wise w by one stage: (x_k, u_k) <- (x_{k+1}, u_{k+1}); x_{N-1} <- x_N,
@@ -416,7 +416,7 @@ class RTIBackend:
         fb_in[2][:] = q.gvec
         fb_in[3][:] = q.lbA
         fb_in[4][:] = q.ubA
-        self._m0[:] = self._m
+        self._mu.inputs[2][:] = self._m  # m0
         self._p_prep[:] = p
         self._w_u0[:] = w[self._u0]
         self._prepared = True
@@ -441,9 +441,9 @@ class RTIBackend:
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
         q = self.qp
-        path = self.ocp.layout.path
+        path = self._path_slice
         cold = lam_x0 is None or lam_g0 is None or not self._prepared
-        if cold or not np.array_equal(p[path], self._p_prep[path]):
+        if cold or p[path].tobytes() != self._p_prep[path].tobytes():
             # cold start, or a path switch (a jump, not a small perturbation): converge first
             t0 = time.perf_counter()
             res = self._init.solve(w0, p, lam_x0, lam_g0)
@@ -458,11 +458,8 @@ class RTIBackend:
         self.feedback(p)
         t1 = time.perf_counter()
         ok = math.isfinite(q.qp_cost[0])
-        # expansion of the full step (m corrected for dp as well), then the next preparation
-        dp = np.subtract(p, self._p_prep, out=self._dp)
-        h = dp[self._heading]
-        dp[self._heading] = h - 2.0 * math.pi * math.floor(h / (2.0 * math.pi) + 0.5)
-        np.add(self._m0, self._dm @ dp, out=self._m)
+        # expansion of the full step (m corrected for p as well), then the next preparation
+        self._mu.eval()
         q.expand.eval()
         w = q.w_new.copy()
         w[self._x0_slice] = p[self._x0_slice]

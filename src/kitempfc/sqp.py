@@ -391,10 +391,14 @@ class CondensedQP:
                 [s_p, s_pp, s_g0, s_lb0, s_ub0, s_D],
                 [s_g0 + d[:n_u], s_lb0 + d[n_u:], s_ub0 + d[n_u:]],
             )
-            funcs.append(fb_f)
+            # after the feedback: m at p, for the expansion of the full step
+            s_m0, s_Dm = ca.SX.sym("m0", n_w), ca.SX.sym("Dm", n_w, n_p)
+            mu_f = ca.Function(f"kmpfc_mupdate_{tag}", [s_p, s_pp, s_m0, s_Dm], [s_m0 + ca.mtimes(s_Dm, dp)])
+            funcs += [fb_f, mu_f]
         funcs, self.report = compile_functions(funcs, f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile)
         prep_f, expand_f, merit_f = funcs[:3]
         self._fb_function = funcs[3] if sensitivities else None
+        self._mu_function = funcs[4] if sensitivities else None
 
         self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
         self.prep = BufferedFunction(prep_f)
@@ -444,12 +448,19 @@ class CondensedQP:
         self.gvec = po[self.o["g"]]
         self.b_rows = np.asarray(b_rows, dtype=np.int64)
         self.fb: BufferedFunction | None = None
-        if self._fb_function is not None:
+        self.m_update: BufferedFunction | None = None
+        if self._fb_function is not None and self._mu_function is not None:
             # inputs p, p_prep, g0, lb0, ub0 allocated here; D is the prep output; results go to the QP
             self.fb = BufferedFunction(
                 self._fb_function,
                 [None, None, None, None, None, po[self.o["dqp_dp"]]],
                 [self.gvec, self.lbA, self.ubA],
+            )
+            # shares p and p_prep with the feedback; writes m (an input of expand) in place
+            self.m_update = BufferedFunction(
+                self._mu_function,
+                [self.fb.inputs[0], self.fb.inputs[1], None, po[self.o["dm_dp"]]],
+                [po[self.o["m"]]],
             )
         self.n_rho_tries = 0
         self.last_convexify = ""
