@@ -784,7 +784,7 @@ def run(args: argparse.Namespace) -> int:
             "\n## Proposition 6 check (field controller, dt = 5 ms, start inside V_alpha with gamma = angle(v))\n\n"
         )
         fh.write(
-            "| k_gamma | rate bound holds [% of samples] | max (dV/dt + 1/2||e||_Q^2) | min integrated margin "
+            "| k_gamma | rate bound holds [% of samples] | max (dV/dt + 1/2 e^T Q e) | min integrated margin "
             "| max heading mismatch [rad] | V_T(0) | V_T(end) |\n|---|---|---|---|---|---|---|\n"
         )
         for p6 in p6_runs:
