@@ -2,6 +2,8 @@
 
 from .controller import MPFController, StepResult
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
+from .field import FieldResult, convergence_field
+from .field_controller import FieldController
 from .model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
 from .paths import Path, PathFamily, circle, lemniscate, path_error
 from .problem import OCP, MPFCConfig
@@ -14,6 +16,8 @@ __all__ = [
     "OCP",
     "ConfigurationError",
     "ConstantWind",
+    "FieldController",
+    "FieldResult",
     "GustyWind",
     "KiteMPFCError",
     "KiteParameters",
@@ -31,6 +35,7 @@ __all__ = [
     "__version__",
     "check_state",
     "circle",
+    "convergence_field",
     "dynamics",
     "lemniscate",
     "path_error",
