@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -106,6 +108,58 @@ def test_sqp_gauss_newton_terminal_and_exact_hessians_agree(nominal_problems: li
         assert np.max(np.abs(res.w - ref.w)) <= 1e-6
 
 
+def test_exact_hessian_second_stage_replaces_the_ipopt_fallback(nominal_problems: list[tuple]) -> None:
+    """A warm-started Gauss-Newton SQP that runs out of iterations is restarted with the exact
+    Hessian before IPOPT; it converges to the same KKT point as the unrestricted SQP."""
+    fam = k.lemniscate().family
+    w0, p, lx, lg = nominal_problems[2]
+    ref = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"tol": 1e-10, "fallback": "none"}), fam))
+    a = ref.solve(w0, p, lx, lg)
+    assert a.status == "Solve_Succeeded" and a.iterations > 1
+    opts = {"tol": 1e-10, "max_iter": 1}  # Gauss-Newton cannot converge in one iteration
+    be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=opts), fam))
+    b = be.solve(w0, p, lx, lg)
+    assert b.status == "exact-hessian:Solve_Succeeded" and b.success
+    assert be.n_second_stage == 1 and be.n_fallbacks == 0
+    assert np.max(np.abs(a.w - b.w)) <= 1e-6
+    off = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={**opts, "second_stage": "none"}), fam))
+    c = off.solve(w0, p, lx, lg)
+    assert c.status.startswith("ipopt-fallback:") and off.n_second_stage == 0 and off.n_fallbacks == 1
+
+
+def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tuple]) -> None:
+    """DAQP checks feasibility on normalised rows; with its default tolerance the SQP stalled at a
+    primal infeasibility ~1e-5 of the terminal rows (norms ~1e2). The QP must meet every row of the
+    linearisation to far below the KKT tolerance."""
+    be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"fallback": "none"}), k.lemniscate().family))
+    qp = be.qp
+    for w0, p, lx, lg in nominal_problems:
+        qp.w[:], qp.p[:], qp.lam_x[:], qp.lam_g[:] = w0, p, lx, lg
+        qp.prep.eval()
+        qp.qp.eval()
+        r = qp.A @ qp.qp_x
+        assert np.all(r >= qp.lbA - 1e-7) and np.all(r <= qp.ubA + 1e-7)
+
+
+def test_fast_state_validation_matches_check_state() -> None:
+    """The controller's scalar validation of the measured state accepts and rejects as check_state."""
+    from kitempfc.controller import _measured_state, _wrap
+    from kitempfc.model import check_state, wrap_angle
+
+    good = [(0.6, 0.2, 0.3), [0.0, -1.5, 40.0], np.array([0.6, 0.2, -7.0]), np.array([[0.6], [0.2], [0.3]])]
+    for q in good:
+        np.testing.assert_array_equal(_measured_state(q, "q"), check_state(q, name="q"))
+    bad = [(math.nan, 0.2, 0.3), (0.6, 0.2, math.inf), (np.pi / 2, 0.0, 0.0), (0.6, -np.pi / 2, 0.0), (0.6, 0.2), "abc"]
+    for q in bad:
+        with pytest.raises(k.StateError) as fast:
+            _measured_state(q, "q")
+        with pytest.raises(k.StateError) as ref:
+            check_state(q, name="q")
+        assert str(fast.value) == str(ref.value)
+    for a in (-math.pi, math.pi, 3 * math.pi, -3 * math.pi, 0.0, 1e-17, -1e3, 7.5, -2.2):
+        assert _wrap(a) == wrap_angle(a)
+
+
 def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], monkeypatch: pytest.MonkeyPatch) -> None:
     w0, p, lx, lg = nominal_problems[0]
     fam = k.lemniscate().family
@@ -139,6 +193,8 @@ def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
         ({"max_iter": 0}, "max_iter must be"),
         ({"compile": "sometimes"}, "compile must be one of"),
         ({"fallback": "scipy"}, "fallback must be"),
+        ({"second_stage": "newton"}, "second_stage must be"),
+        ({"second_max_iter": 0}, "second_max_iter must be"),
     ],
 )
 def test_sqp_option_errors(options: dict, match: str) -> None:

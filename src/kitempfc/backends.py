@@ -136,14 +136,19 @@ class SQPBackend:
 
     See :mod:`kitempfc.sqp`. Options (``MPFCConfig.solver_options``) are the
     fields of :class:`~kitempfc.sqp.SQPOptions`. When the SQP does not reach
-    ``tol`` within ``max_iter`` iterations (or a QP fails), the solve is
-    repeated by IPOPT from the same initial guess (``fallback="ipopt"``);
-    the status then reads ``"ipopt-fallback:<IPOPT status>"``.
+    ``tol`` within ``max_iter`` iterations (or a QP fails) from a warm start,
+    the SQP is restarted from the same guess with the exact Hessian
+    (``second_stage="exact"``, status ``"exact-hessian:Solve_Succeeded"``);
+    if that does not converge either, the solve is repeated by IPOPT
+    (``fallback="ipopt"``); the status then reads ``"ipopt-fallback:<IPOPT status>"``.
 
     Attributes
     ----------
     n_fallbacks : int
         Number of solves handed to IPOPT so far.
+    n_second_stage : int
+        Number of warm-started solves that needed the exact-Hessian second stage
+        (status ``"exact-hessian:Solve_Succeeded"`` when it converged).
     """
 
     name = "sqp"
@@ -161,6 +166,12 @@ class SQPBackend:
             self.options = replace(self.options, hessian=condensed.hessian)
         self.qp = condensed
         self._use_duals = bool(ocp.config.warm_start)
+        self._second: Any = None
+        if self.options.second_stage == "exact" and self.options.hessian == "gauss-newton":
+            self._second = CondensedQP(
+                ocp, "exact", regularization=self.options.regularization, compile=self.options.compile
+            )
+        self.n_second_stage = 0
         self._ipopt: IpoptBackend | None = None
         if self.options.fallback == "ipopt":  # built now, so that a fallback solve is not slowed by the build
             cfg = ocp.config
@@ -232,42 +243,74 @@ class SQPBackend:
         lam_x0: NDArray[np.float64] | None,
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
-        qp = self.qp
         opts = self.options
+        warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
+        self._best_err = math.inf
+        max_iter = opts.max_iter if warm else opts.cold_max_iter
+        state, it = self._iterate(self.qp, w0, p, lam_x0 if warm else None, lam_g0 if warm else None, max_iter)
+        if state == "converged":
+            return self._converged(self.qp, it, "Solve_Succeeded")
+        second = self._second
+        if second is not None and warm:
+            # Gauss-Newton stalled (neglected curvature of (6d)): the exact Hessian from the same guess
+            self.n_second_stage += 1
+            state2, it2 = self._iterate(second, w0, p, lam_x0, lam_g0, opts.second_max_iter)
+            it += it2
+            if state2 == "converged":
+                return self._converged(second, it, "exact-hessian:Solve_Succeeded")
+        return self._fallback(w0, p, lam_x0, lam_g0, state, it)
+
+    def _converged(self, qp: Any, iterations: int, status: str) -> BackendResult:
+        w = qp.w.copy()
+        # DAQP meets the input bounds to ~1e-12; return them exact (they are hard limits)
+        np.clip(w[self._u_idx], self._u_lb, self._u_ub, out=self._u_tmp)
+        w[self._u_idx] = self._u_tmp
+        return BackendResult(
+            w=w,
+            lam_x=qp.lam_x.copy(),
+            lam_g=qp.lam_g.copy(),
+            cost=float(qp.f[0]),
+            success=True,
+            status=status,
+            iterations=iterations,
+        )
+
+    def _iterate(
+        self,
+        qp: Any,
+        w0: NDArray[np.float64],
+        p: NDArray[np.float64],
+        lam_x0: NDArray[np.float64] | None,
+        lam_g0: NDArray[np.float64] | None,
+        max_iter: int,
+    ) -> tuple[str, int]:
+        """SQP iterations on the condensed QP ``qp``; returns ``("converged" | "max-iter" | "qp-failed", it)``.
+
+        On return ``qp.w``, ``qp.lam_x``, ``qp.lam_g`` hold the last iterate; the best
+        near-converged iterate (KKT residual < 1e-2) is kept for the IPOPT fallback.
+        """
         qp.w[:] = w0
         qp.p[:] = p
-        max_iter = opts.max_iter
-        if self._use_duals and lam_x0 is not None and lam_g0 is not None:
+        if lam_x0 is not None and lam_g0 is not None:
             qp.lam_x[:] = lam_x0
             qp.lam_g[:] = lam_g0
         else:
             qp.lam_x[:] = 0.0
             qp.lam_g[:] = 0.0
-            max_iter = opts.cold_max_iter
-        exact = opts.hessian != "gauss-newton"  # may be indefinite: convexify
+        exact = qp.hessian != "gauss-newton"  # may be indefinite: convexify
+        line_search = self.options.line_search
         self._nu = 0.0
         self._merit_hist = []
-        self._best_err = math.inf
-        tol = opts.tol
+        tol = self.options.tol
         kkt = qp.kkt
+        prep, solve_qp, expand = qp.prep.eval, qp.qp.eval, qp.expand.eval
+        err = math.inf
         for it in range(max_iter + 1):
-            qp.prep.eval()
+            prep()
             err = float(kkt[3])
             if err <= tol:
                 self.last_kkt = err
-                w = qp.w.copy()
-                # DAQP meets the input bounds to ~1e-12; return them exact (they are hard limits)
-                np.clip(w[self._u_idx], self._u_lb, self._u_ub, out=self._u_tmp)
-                w[self._u_idx] = self._u_tmp
-                return BackendResult(
-                    w=w,
-                    lam_x=qp.lam_x.copy(),
-                    lam_g=qp.lam_g.copy(),
-                    cost=float(qp.f[0]),
-                    success=True,
-                    status="Solve_Succeeded",
-                    iterations=it,
-                )
+                return "converged", it
             if err < self._best_err and err < 1e-2:  # only a near-converged iterate helps the fallback
                 self._best_err = err
                 np.copyto(self._best_w, qp.w)
@@ -277,11 +320,12 @@ class SQPBackend:
                 break
             if exact:
                 qp.convexify()
-            qp.qp.eval()
+            solve_qp()
             if not math.isfinite(qp.qp_cost[0]):
-                return self._fallback(w0, p, lam_x0, lam_g0, "qp-failed", it)
-            qp.expand.eval()
-            alpha = self._line_search() if opts.line_search else 1.0
+                self.last_kkt = err
+                return "qp-failed", it
+            expand()
+            alpha = self._line_search(qp) if line_search else 1.0
             if alpha == 1.0:
                 qp.w[:] = qp.w_new
                 qp.lam_g[:] = qp.lam_g_new
@@ -291,9 +335,9 @@ class SQPBackend:
                 qp.lam_g += alpha * (qp.lam_g_new - qp.lam_g)
                 qp.lam_x += alpha * (qp.lam_x_new - qp.lam_x)
         self.last_kkt = err
-        return self._fallback(w0, p, lam_x0, lam_g0, "max-iter", max_iter)
+        return "max-iter", max_iter
 
-    def _line_search(self) -> float:
+    def _line_search(self, qp: Any) -> float:
         """Non-monotone Armijo backtracking on the l1 merit ``f + nu |c|_1``; returns the step length.
 
         ``nu`` never decreases within a solve and exceeds the largest QP multiplier.
@@ -303,7 +347,6 @@ class SQPBackend:
         and the local convergence of the full-step SQP is kept. The full step is
         tried first: close to a solution the search costs one merit evaluation.
         """
-        qp = self.qp
         lam_max, gdz, f_new, v_new = qp.ls_data.tolist()  # computed with the step by ``expand``
         self._nu = max(self._nu, 1.01 * lam_max + 1e-8)
         nu = self._nu
@@ -421,6 +464,16 @@ class RTIBackend:
         self._w_u0[:] = w[self._u0]
         self._prepared = True
 
+    def ready(self, p: NDArray[np.float64]) -> bool:
+        """Whether :meth:`solve` with multipliers given runs a real-time iteration for ``p``.
+
+        True when a QP is prepared and the path parameters are those it was prepared
+        with; the guess passed to :meth:`solve` is then not used (the iterate is the
+        prepared, shifted one), so a caller need not build it.
+        """
+        path = self._path_slice
+        return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
+
     def feedback(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase).
 
@@ -455,7 +508,9 @@ class RTIBackend:
                 res = replace(res, status=f"rti-reinit:{res.status}")
             return res
         t0 = time.perf_counter()
-        self.feedback(p)
+        self._fb.inputs[0][:] = p  # feedback phase, as in :meth:`feedback` (u_0 is read from w below)
+        self._fb.eval()
+        q.qp.eval()
         t1 = time.perf_counter()
         ok = math.isfinite(q.qp_cost[0])
         # expansion of the full step (m corrected for p as well), then the next preparation

@@ -4,7 +4,8 @@ Every configuration flies the same scenarios (``nominal``, ``sampled-speed``,
 ``pumping-cycle``, see :mod:`kitempfc.scenarios`) in closed loop with the
 independent plant of :func:`~kitempfc.simulate.simulate`. Per configuration and
 scenario the table reports the per-step solve time (mean / median / p99 / max
-over every step of every repetition, the cold first step included), the
+over every step of every repetition except the cold first step of each run,
+which is reported separately), the
 iterations, the closed-loop RMS path error, the ratio of the *plain*
 configuration's mean and median solve time to this one's, and how many
 simulated seconds the whole loop (controller + plant + logging) runs per
@@ -18,7 +19,7 @@ Configurations
             with its default options (output silenced), cold start each step
             from one guess.
 ``ipopt``   the tuned IPOPT baseline: SX graph, primal-dual warm start, MPC options.
-``sqp``     the default: condensed SQP, compiled, KKT tolerance 1e-8.
+``sqp``     the default: condensed SQP, compiled, KKT tolerance 1e-6.
 ``rti``     real-time iteration (one Gauss–Newton SQP iteration per sample).
 
 Timings on a shared machine are noisy: the load average is recorded before
@@ -165,6 +166,7 @@ def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps:
     be = ctrl.backend
     if isinstance(be, SQPBackend):
         row["ipopt_fallbacks"] = be.n_fallbacks
+        row["second_stage"] = be.n_second_stage
         row["compile"] = be.compile_report.mode
     if isinstance(be, RTIBackend):
         row["feedback"] = _stats(np.asarray(probe.feedback))
@@ -245,7 +247,8 @@ def _fmt_us(x: float) -> str:
 def _table(rows: list[dict[str, Any]]) -> list[str]:
     head = (
         "| scenario | config | mean µs | median µs | p99 µs | max µs | cold step µs | iter | RMS err "
-        "| ratio mean | ratio median | sim s / wall s | RTI feedback mean / median µs | IPOPT fallbacks |"
+        "| ratio mean | ratio median | sim s / wall s | RTI feedback mean / median µs "
+        "| exact-Hessian stage / IPOPT fallbacks |"
     )
     lines = [head, "|" + "---|" * 14]
     for r in rows:
@@ -266,7 +269,7 @@ def _table(rows: list[dict[str, Any]]) -> list[str]:
             f"{r.get('ratio_median', math.nan):.1f}",
             f"{r['sim_per_wall']:.0f}",
             fb_txt,
-            str(r.get("ipopt_fallbacks", "")),
+            f"{r['second_stage']} / {r['ipopt_fallbacks']}" if "ipopt_fallbacks" in r else "",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
@@ -324,7 +327,8 @@ def run(args: argparse.Namespace) -> int:
             extra.append(
                 f"- {r['scenario']}: RTI back-end step (feedback + preparation) mean "
                 f"{_fmt_us(r['rti_step_total']['mean'])} µs, median {_fmt_us(r['rti_step_total']['median'])} µs "
-                f"(controller step incl. warm-start bookkeeping: mean {_fmt_us(r['solve_warm']['mean'])} µs); "
+                f"(controller-level step = solve_time: mean {_fmt_us(r['solve_warm']['mean'])} µs, "
+                f"median {_fmt_us(r['solve_warm']['median'])} µs); "
                 f"feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
                 f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
                 f"(after 5 s {rel5:+.1f} %); "

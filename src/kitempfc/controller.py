@@ -37,20 +37,57 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
-from .backends import BackendResult, make_backend
+from .backends import BackendResult, RTIBackend, make_backend
 from .codegen import BufferedFunction
 from .errors import ConfigurationError, StateError
-from .model import KiteParameters, check_state, speed, wrap_angle
+from .model import PHI_MAX, THETA_MAX, KiteParameters, check_state
 from .paths import Path
 from .problem import NU, NX, OCP, MPFCConfig
 
 __all__ = ["FallbackPolicy", "MPFController", "StepResult"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _scalar_speed(theta: float, phi: float, gamma: float, wx: float, wy: float, E: float, L: float, z: float) -> float:
+    """:func:`kitempfc.model.speed` on Python floats (same operations in the same order, ~1 µs)."""
+    along = wx * math.cos(phi) + wy * math.sin(phi)
+    w_n = -math.sin(theta) * along
+    w_e = -wx * math.sin(phi) + wy * math.cos(phi)
+    w_r = math.cos(theta) * along
+    return (w_n * math.cos(gamma) + w_e * math.sin(gamma) + E * (w_r - z)) / L
+
+
+def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
+    """Validated ``(theta, phi, gamma)`` as floats; the rules and errors of :func:`~kitempfc.model.check_state`.
+
+    Three floats (a list, tuple or 1-D array) inside Q are checked with scalar
+    comparisons; anything else goes through ``check_state``, which raises the
+    documented :class:`~kitempfc.errors.StateError` (or converts other array shapes).
+    """
+    qa: Any = q
+    tq = type(qa)
+    if (tq is np.ndarray and qa.shape == (3,)) or ((tq is tuple or tq is list) and len(qa) == 3):
+        try:
+            th, ph, ga = float(qa[0]), float(qa[1]), float(qa[2])
+        except (TypeError, ValueError):
+            th = ph = ga = math.nan
+        if 0.0 <= th < THETA_MAX and -PHI_MAX < ph < PHI_MAX and math.isfinite(ga):
+            return th, ph, ga
+    qv = check_state(q, name=name)
+    return float(qv[0]), float(qv[1]), float(qv[2])
+
+
+def _wrap(angle: float) -> float:
+    """:func:`kitempfc.model.wrap_angle` for one float (``np.mod`` and ``%`` agree on floats)."""
+    wrapped = (angle + math.pi) % _TWO_PI - math.pi
+    return math.pi if wrapped == -math.pi else wrapped
 
 
 @dataclass(frozen=True)
@@ -126,6 +163,7 @@ class _Plan:
     lam_x: NDArray[np.float64]
     lam_g: NDArray[np.float64]
     age: int = 0
+    w: NDArray[np.float64] | None = None  # the flat iterate X, U came from
 
 
 class MPFController:
@@ -184,6 +222,8 @@ class MPFController:
         self._f_error = BufferedFunction(self.ocp.f_error)
         self._f_discrete = BufferedFunction(self.ocp.f_discrete)
         self._build_shift_indices()
+        # RTI: when its prepared QP is valid, the back end ignores the guess, so none is built
+        self._rti = self.backend if isinstance(self.backend, RTIBackend) else None
         self.fallback_policy = fallback
         self._Qe = np.asarray(self.config.Q_e)
         self._tau: float | None = None
@@ -253,44 +293,74 @@ class MPFController:
         -------
         StepResult
         """
-        qv = check_state(q, name="measured state q")
-        qv[2] = wrap_angle(qv[2])
-        wv = v.vector("wind", wind, 2)
-        L = v.positive("tether_length", self.kite.tether_length if tether_length is None else tether_length, unit="m")
+        th, ph, ga = _measured_state(q, "measured state q")
+        ga = _wrap(ga)
+        wa: Any = wind
+        tw = type(wa)
+        if ((tw is tuple or tw is list) and len(wa) == 2) or (tw is np.ndarray and wa.shape == (2,)):
+            try:
+                wx, wy = float(wa[0]), float(wa[1])
+            except (TypeError, ValueError):
+                wx = wy = math.nan
+            if not (math.isfinite(wx) and math.isfinite(wy)):
+                wx, wy = (float(c) for c in v.vector("wind", wind, 2))  # raises the documented error
+        else:
+            wx, wy = (float(c) for c in v.vector("wind", wind, 2))
+        L = self.kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
         z = v.finite("reel_rate", reel_rate, unit="m/s")
         E = self.kite.glide_ratio
         if speed_estimate is None:
-            s0 = float(speed(qv, wv, E, L, z))
+            s0 = _scalar_speed(th, ph, ga, wx, wy, E, L, z)
         else:
             s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
+        qv = np.array([th, ph, ga])
+        wv = np.array([wx, wy])
         if self._tau is None:
             self._tau = self.initial_tau(qv)
         tau0 = self._tau
-        x0 = np.array([qv[0], qv[1], qv[2], tau0])
+        x0 = np.array([th, ph, ga, tau0])
         p = self.ocp.parameters(x0, wv, E, L, z, s0, self._path.parameter_vector)
 
         t_start = time.perf_counter()
-        if self.config.warm_start and self._plan is not None:
-            w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
-            sol = self.backend.solve(w0, p, lam_x0, lam_g0)
+        plan = self._plan
+        if self.config.warm_start and plan is not None:
+            rti = self._rti
+            if rti is not None and plan.w is not None and rti.ready(p):
+                # the real-time iteration uses its own prepared (shifted) iterate and ignores the guess
+                sol = rti.solve(plan.w, p, plan.lam_x, plan.lam_g)
+            else:
+                w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
+                sol = self.backend.solve(w0, p, lam_x0, lam_g0)
         else:
             sol = self._multi_start(x0, p, s0)
         solve_time = time.perf_counter() - t_start
-        X, U = self.ocp.unpack(sol.w)
+        w = sol.w
+        X = w[self._x_index]
+        U = w[self._u_index]
         success = sol.success
-        if np.all(np.isfinite(sol.w)):
-            c6d, c6e = (float(c[0]) for c in self._f_terminal(X[-1], U[-1], p))
+        if np.isfinite(w).all():
+            ft = self._f_terminal
+            ti = ft.inputs
+            ti[0][:] = X[-1]
+            ti[1][:] = U[-1]
+            ti[2][:] = p
+            ft.eval()
+            c6d, c6e = float(ft.outputs[0][0]), float(ft.outputs[1][0])
         else:
             c6d, c6e = math.nan, math.nan
 
         fallback = ""
         if success:
             u = U[0].copy()
-            self._plan = _Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g)
+            self._plan = _Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
         else:
             u, fallback = self._fallback_input(qv, tau0, wv, L, z, s0)
         u = self._clip(u)
-        e0 = self._f_error(x0, p)[0]
+        fe = self._f_error
+        fe.inputs[0][:] = x0
+        fe.inputs[1][:] = p
+        fe.eval()
+        e0 = fe.outputs[0].copy()
         self._tau = tau0 + self.config.dt * float(u[0])
         return StepResult(
             u=u,
@@ -316,7 +386,8 @@ class MPFController:
         if not (math.isfinite(a) and math.isfinite(b)):
             raise StateError(f"internal error: non-finite input {out} would reach the actuator")
         out[0] = min(max(a, 0.0), cfg.u_tau_max)
-        out[1] = min(max(b, -cfg.u_gamma_max), cfg.u_gamma_max)
+        gmax = cfg.u_gamma_max
+        out[1] = min(max(b, -gmax), gmax)
         return out
 
     def _nominal_rate(self, tau: float, s: float) -> float:
@@ -354,6 +425,13 @@ class MPFController:
         blocks = (NX * X[:, None] + np.arange(NX)[None, :]).reshape(-1)
         self._shift_g = np.concatenate([blocks, np.arange(NX * (N + 1), ocp.n_g)])
         self._heading_idx = ocp.x_index[:, 2]
+        self._x_index = ocp.x_index
+        self._u_index = ocp.u_index
+        self._x0_idx = ocp.x_index[0]
+        self._xN_idx = ocp.x_index[N]
+        self._xN1_idx = ocp.x_index[N - 1]
+        self._uN1_idx = ocp.u_index[N - 1]
+        self._h0 = int(ocp.x_index[0, 2])
 
     def _initial_guess(
         self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float
@@ -363,14 +441,21 @@ class MPFController:
         if self.config.warm_start and plan is not None and plan.age == 0:
             # Fast path of the branch below for the usual one-stage shift (same numbers, ~10x
             # less Python overhead): index arrays on the flat vectors, one model call for the tail.
-            ocp = self.ocp
-            w = ocp.pack(plan.X, plan.U)[self._shift_w]
-            w[ocp.x_index[N]] = self._f_discrete(w[ocp.x_index[N - 1]], w[ocp.u_index[N - 1]], p)[0]
-            h = self._heading_idx
-            w[h] -= 2 * np.pi * np.round((w[h[0]] - x0[2]) / (2 * np.pi))
-            w[ocp.x_index[0]] = x0
+            w_prev = plan.w if plan.w is not None else self.ocp.pack(plan.X, plan.U)
+            w = w_prev[self._shift_w]
+            fd = self._f_discrete
+            fin = fd.inputs
+            fin[0][:] = w[self._xN1_idx]
+            fin[1][:] = w[self._uN1_idx]
+            fin[2][:] = p
+            fd.eval()
+            w[self._xN_idx] = fd.outputs[0]
+            turns = round((float(w[self._h0]) - float(x0[2])) / _TWO_PI)  # round half to even, as np.round
+            if turns:
+                w[self._heading_idx] -= _TWO_PI * turns
+            w[self._x0_idx] = x0
             lam_x = plan.lam_x[self._shift_w]
-            lam_x[ocp.x_index[0]] = 0.0  # x_0 has no bounds
+            lam_x[self._x0_idx] = 0.0  # x_0 has no bounds
             return w, lam_x, plan.lam_g[self._shift_g]
         if self.config.warm_start and plan is not None:
             shift = plan.age + 1

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
 from .codegen import BufferedFunction, compile_functions
-from .controller import MPFController, StepResult
+from .controller import MPFController, StepResult, _scalar_speed
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, dynamics, speed
 from .paths import Path, path_error
@@ -244,64 +244,60 @@ def simulate(
     if n < 1:
         raise ConfigurationError(f"duration {total} s is shorter than one sample dt = {dt} s")
     ends = np.cumsum([ph.duration for ph in phases])
-
-    def phase_at(t: float) -> int:
-        tc = t % cycle
-        return min(int(np.searchsorted(ends, tc + 1e-9 * dt, side="right")), len(phases) - 1)
+    # phase of every sample, vectorised (the same arithmetic as per sample: t = k dt, t mod cycle)
+    t_all: NDArray[np.float64] = np.arange(n, dtype=np.float64) * dt
+    phase_idx = np.minimum(np.searchsorted(ends, t_all % cycle + 1e-9 * dt, side="right"), len(phases) - 1)
 
     controller.reset()
-    cols: dict[str, list[Any]] = {
-        k: []
-        for k in (
-            "t",
-            "q",
-            "tau",
-            "u",
-            "e",
-            "L",
-            "z",
-            "s",
-            "phase",
-            "success",
-            "iterations",
-            "solve_time",
-            "status",
-            "fallback",
-            "c6d",
-            "c6e",
-        )
-    }
+    # preallocated logs (one row per sample); the loop writes scalars into them
+    q_log = np.empty((n, 3))
+    tau_log = np.empty(n)
+    u_log = np.empty((n, 2))
+    e_log = np.empty((n, 3))
+    L_log = np.empty(n)
+    z_log = np.empty(n)
+    s_log = np.empty(n)
+    success_log = np.empty(n, dtype=bool)
+    iter_log = np.empty(n, dtype=np.int64)
+    time_log = np.empty(n)
+    c6d_log = np.empty(n)
+    c6e_log = np.empty(n)
+    status: list[str] = []
+    fallback: list[str] = []
+    E = controller.kite.glide_ratio
+    step = controller.step
+    plant_step = plant.step
+    half_pi = math.pi / 2
     active = -1
     start = time.perf_counter()
     for k in range(n):
         t = k * dt
-        idx = phase_at(t)
+        idx = int(phase_idx[k])
         ph = phases[idx]
         if idx != active:
             controller.set_path(ph.path)
             active = idx
         wv = np.asarray(wind_model(t), dtype=float)
         z = ph.reel_rate
-        res: StepResult = controller.step(q, wind=wv, tether_length=L, reel_rate=z)
-        s_now = float(speed(q, wv, controller.kite.glide_ratio, L, z))
-        cols["t"].append(t)
-        cols["q"].append(q.copy())
-        cols["tau"].append(res.tau)
-        cols["u"].append(res.u)
-        cols["e"].append(res.error)
-        cols["L"].append(L)
-        cols["z"].append(z)
-        cols["s"].append(s_now)
-        cols["phase"].append(idx)
-        cols["success"].append(res.success)
-        cols["iterations"].append(res.iterations)
-        cols["solve_time"].append(res.solve_time)
-        cols["status"].append(res.status)
-        cols["fallback"].append(res.fallback)
-        cols["c6d"].append(res.terminal_6d)
-        cols["c6e"].append(res.terminal_6e)
-        q, L = plant.step(q, float(res.u[1]), wind=wv, tether_length=L, reel_rate=z, dt=dt)
-        if not (np.all(np.isfinite(q)) and 0.0 <= q[0] < math.pi / 2 and abs(q[1]) < math.pi / 2 and L > 0):
+        res: StepResult = step(q, wind=wv, tether_length=L, reel_rate=z)
+        th, phi, ga = float(q[0]), float(q[1]), float(q[2])
+        q_log[k] = q
+        tau_log[k] = res.tau
+        u_log[k] = res.u
+        e_log[k] = res.error
+        L_log[k] = L
+        z_log[k] = z
+        s_log[k] = _scalar_speed(th, phi, ga, float(wv[0]), float(wv[1]), E, L, z)
+        success_log[k] = res.success
+        iter_log[k] = res.iterations
+        time_log[k] = res.solve_time
+        status.append(res.status)
+        fallback.append(res.fallback)
+        c6d_log[k] = res.terminal_6d
+        c6e_log[k] = res.terminal_6e
+        q, L = plant_step(q, float(res.u[1]), wind=wv, tether_length=L, reel_rate=z, dt=dt)
+        th, phi, ga = float(q[0]), float(q[1]), float(q[2])
+        if not (math.isfinite(ga) and 0.0 <= th < half_pi and abs(phi) < half_pi and L > 0):
             raise StateError(
                 f"the plant left the state space Q at t = {t + dt:.3f} s (q = {q}, L = {L:.3f} m); the run is stopped"
             )
@@ -309,22 +305,22 @@ def simulate(
             progress(k + 1, n)
     wall = time.perf_counter() - start
     return SimulationResult(
-        t=np.asarray(cols["t"]),
-        q=np.asarray(cols["q"]),
-        tau=np.asarray(cols["tau"]),
-        u=np.asarray(cols["u"]),
-        e=np.asarray(cols["e"]),
-        L=np.asarray(cols["L"]),
-        z=np.asarray(cols["z"]),
-        s=np.asarray(cols["s"]),
-        phase=np.asarray(cols["phase"], dtype=np.int64),
-        success=np.asarray(cols["success"], dtype=bool),
-        iterations=np.asarray(cols["iterations"], dtype=np.int64),
-        solve_time=np.asarray(cols["solve_time"]),
-        status=tuple(cols["status"]),
-        fallback=tuple(cols["fallback"]),
-        terminal_6d=np.asarray(cols["c6d"]),
-        terminal_6e=np.asarray(cols["c6e"]),
+        t=t_all,
+        q=q_log,
+        tau=tau_log,
+        u=u_log,
+        e=e_log,
+        L=L_log,
+        z=z_log,
+        s=s_log,
+        phase=phase_idx.astype(np.int64),
+        success=success_log,
+        iterations=iter_log,
+        solve_time=time_log,
+        status=tuple(status),
+        fallback=tuple(fallback),
+        terminal_6d=c6d_log,
+        terminal_6e=c6e_log,
         phases=tuple(phases),
         wall_time=wall,
         name=name,

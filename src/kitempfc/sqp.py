@@ -47,6 +47,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from .codegen import COMPILE_MODES, BufferedFunction, CompileMode, CompileReport, compile_functions
 from .errors import ConfigurationError
@@ -56,6 +57,7 @@ __all__ = ["CondensedQP", "SQPOptions", "gauss_newton_residual"]
 
 Hessian = Literal["exact", "gauss-newton", "gauss-newton-terminal"]
 HESSIANS = ("exact", "gauss-newton", "gauss-newton-terminal")
+_DAQP_PRIMAL_TOL = 1e-10  # see CondensedQP: DAQP normalises the rows before checking feasibility
 _BIG = 1e20  # stand-in for infinite bounds in the complementarity measure (the QP gets the true inf)
 
 
@@ -90,26 +92,38 @@ class SQPOptions:
     line_search : bool
         Armijo backtracking on the l1 exact-penalty merit function (default on).
         Without it full steps are taken, which can cycle in transients.
+    second_stage : {"exact", "none"}
+        When a *warm-started* Gauss–Newton SQP does not converge in ``max_iter``
+        iterations, ``"exact"`` (default) restarts the SQP from the same guess with the
+        exact Hessian of the Lagrangian (convexified) before the ``fallback``; it
+        converges superlinearly where the neglected curvature of (6d) stalls
+        Gauss–Newton. Ignored when ``hessian`` is not ``"gauss-newton"`` and for cold starts.
+    second_max_iter : int
+        Iterations of the second stage, >= 1. Default 25.
     """
 
     hessian: Hessian = "gauss-newton"
     tol: float = 1e-6
-    max_iter: int = 30
+    max_iter: int = 20
     cold_max_iter: int = 15
     fallback: Literal["ipopt", "none"] = "ipopt"
     compile: CompileMode = "auto"
     regularization: float = 1e-10
     line_search: bool = True
+    second_stage: Literal["exact", "none"] = "exact"
+    second_max_iter: int = 25
 
     def __post_init__(self) -> None:
         if self.hessian not in HESSIANS:
             raise ConfigurationError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise ConfigurationError(f"tol must be a finite number > 0, got {self.tol!r}")
-        for name in ("max_iter", "cold_max_iter"):
+        for name in ("max_iter", "cold_max_iter", "second_max_iter"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.second_stage not in ("exact", "none"):
+            raise ConfigurationError(f"second_stage must be 'exact' or 'none', got {self.second_stage!r}")
         if self.fallback not in ("ipopt", "none"):
             raise ConfigurationError(f"fallback must be 'ipopt' or 'none', got {self.fallback!r}")
         if self.compile not in COMPILE_MODES:
@@ -151,6 +165,12 @@ def gauss_newton_residual(ocp: OCP) -> Any:
     if cfg.terminal_penalty:
         parts.append(ca.DM(np.sqrt(np.asarray(cfg.Q_e))) * ocp.f_error(w[ocp.x_index[N]], p)[0])
     return ca.vertcat(*parts)
+
+
+def _is_positive_definite(H: NDArray[np.float64]) -> bool:
+    """Whether the symmetric ``H`` has a Cholesky factor (LAPACK ``dpotrf``: ~4 µs, numpy's ~16 µs)."""
+    _, info = lapack.dpotrf(H, lower=False, clean=False)
+    return bool(info == 0)
 
 
 def _dense(x: Any) -> Any:
@@ -408,7 +428,11 @@ class CondensedQP:
             "kmpfc_qp",
             "daqp",
             {"h": ca.Sparsity.dense(n_u, n_u), "a": ca.Sparsity.dense(n_A, n_u)},
-            {"error_on_fail": False},
+            # DAQP checks primal feasibility on *normalised* rows (default primal_tol 1e-6); the terminal
+            # rows (6d), (6e) have norms up to ~1e2, so a QP "solution" could leave them violated by
+            # ~1e-5 and the SQP stalled there (the cause of most former IPOPT fallbacks). 1e-10 keeps
+            # the unnormalised violation far below the KKT tolerance.
+            {"error_on_fail": False, "daqp": {"primal_tol": _DAQP_PRIMAL_TOL}},
         )
         qp_in: list[NDArray[np.float64] | None] = [None] * qp_f.n_in()
         for qname, oname in (("h", "H"), ("g", "g"), ("a", "A"), ("lba", "lbA"), ("uba", "ubA")):
@@ -463,6 +487,7 @@ class CondensedQP:
                 [po[self.o["m"]]],
             )
         self.n_rho_tries = 0
+        self._rho_k = 0
         self.last_convexify = ""
         self.t_rows = np.asarray(t_rows, dtype=np.int64)
         self.f = po[self.o["f"]]
@@ -495,28 +520,26 @@ class CondensedQP:
         fails, eigenvalues are clipped to ``1e-6 * max|eig|``.
         """
         H = self.H
-        try:
-            np.linalg.cholesky(H)
+        if _is_positive_definite(H):
             return False
-        except np.linalg.LinAlgError:
-            pass
         lam_rows = np.concatenate([self.lam_x[self.b_rows], self.lam_g[self.t_rows]])
         active = np.nonzero(np.abs(lam_rows) > 1e-5 * float(np.max(np.abs(lam_rows))))[0]
         if active.size:
             A = self.A[active]
             b = np.where(lam_rows[active] > 0, self.ubA[active], self.lbA[active])
             scale = max(1.0, float(np.max(np.abs(np.diag(H)))))
-            rho = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
+            rho0 = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
             H0 = H.copy()
             AtA = A.T @ A
-            for _ in range(6):
+            # start one factor below the multiple of rho0 that worked last time (consecutive
+            # iterations need similar rho), so that usually one factorisation suffices
+            for k in range(max(self._rho_k - 1, 0), 6):
+                rho = rho0 * 100.0**k
                 Ht = H0 + rho * AtA
-                try:
-                    np.linalg.cholesky(Ht)
-                except np.linalg.LinAlgError:
-                    rho *= 100.0
+                if not _is_positive_definite(Ht):
                     self.n_rho_tries += 1
                     continue
+                self._rho_k = k
                 H[:] = Ht
                 self.gvec -= rho * (A.T @ b)
                 self.last_convexify = "augmented"
