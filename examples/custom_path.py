@@ -28,6 +28,8 @@ result = k.simulate(
     name="tilted-eight",
 )
 m = compute_metrics(result)
-print(f"converged after {m.converge_time:.1f} s; RMS error after that {m.rms_after_convergence:.2e} rad; "
-      f"solve time median {m.solve_median * 1e3:.1f} ms; failures {m.failures}")
+print(
+    f"converged after {m.converge_time:.1f} s; RMS error after that {m.rms_after_convergence:.2e} rad; "
+    f"solve time median {m.solve_median * 1e3:.1f} ms; failures {m.failures}"
+)
 plotting.save(plotting.plot_flight(result), "custom_path.png")
