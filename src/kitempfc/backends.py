@@ -263,8 +263,10 @@ class SQPBackend:
     def _converged(self, qp: Any, iterations: int, status: str) -> BackendResult:
         w = qp.w.copy()
         # DAQP meets the input bounds to ~1e-12; return them exact (they are hard limits)
-        np.clip(w[self._u_idx], self._u_lb, self._u_ub, out=self._u_tmp)
-        w[self._u_idx] = self._u_tmp
+        u = w[self._u_idx]
+        np.maximum(u, self._u_lb, out=u)  # np.clip, without its Python-level overhead
+        np.minimum(u, self._u_ub, out=u)
+        w[self._u_idx] = u
         return BackendResult(
             w=w,
             lam_x=qp.lam_x.copy(),
@@ -355,7 +357,11 @@ class SQPBackend:
         hist.append((float(qp.f[0]), v0))
         if len(hist) > 5:
             del hist[0]
-        phi0 = max(f + nu * v for f, v in hist)
+        phi0 = hist[0][0] + nu * hist[0][1]
+        for f, v in hist[1:]:
+            phi = f + nu * v
+            if phi > phi0:
+                phi0 = phi
         slope = min(gdz - nu * v0, 0.0)  # directional derivative of the merit along the SQP step
         if f_new + nu * v_new <= phi0 + 1e-4 * slope:
             return 1.0
@@ -519,8 +525,10 @@ class RTIBackend:
         w = q.w_new.copy()
         w[self._x0_slice] = p[self._x0_slice]
         # the QP meets the input bounds to its tolerance (~1e-9); make them exact
-        np.clip(w[self._u_all], self._u_lb, self._u_ub, out=self._u_tmp)
-        w[self._u_all] = self._u_tmp
+        u = w[self._u_all]
+        np.maximum(u, self._u_lb, out=u)  # np.clip, without its Python-level overhead
+        np.minimum(u, self._u_ub, out=u)
+        w[self._u_all] = u
         res = BackendResult(
             w=w,
             lam_x=q.lam_x_new.copy(),

@@ -385,10 +385,8 @@ class MPFController:
         a, b = float(out[0]), float(out[1])  # scalar math: cheaper than numpy on two numbers
         if not (math.isfinite(a) and math.isfinite(b)):
             raise StateError(f"internal error: non-finite input {out} would reach the actuator")
-        out[0] = min(max(a, 0.0), cfg.u_tau_max)
         gmax = cfg.u_gamma_max
-        out[1] = min(max(b, -gmax), gmax)
-        return out
+        return np.array([min(max(a, 0.0), cfg.u_tau_max), min(max(b, -gmax), gmax)])
 
     def _nominal_rate(self, tau: float, s: float) -> float:
         sample = self._path.sample(np.array([tau]))
