@@ -142,6 +142,14 @@ class SQPBackend:
     if that does not converge either, the solve is repeated by IPOPT
     (``fallback="ipopt"``); the status then reads ``"ipopt-fallback:<IPOPT status>"``.
 
+    Parameters
+    ----------
+    ocp : OCP
+    condensed : CondensedQP, optional
+        Share the compiled functions of another back end (RTI).
+    second_stage : bool
+        Allow the exact-Hessian second stage (if ``solver_options`` ask for it, the default).
+
     Attributes
     ----------
     n_fallbacks : int
@@ -153,7 +161,7 @@ class SQPBackend:
 
     name = "sqp"
 
-    def __init__(self, ocp: OCP, *, condensed: Any = None) -> None:
+    def __init__(self, ocp: OCP, *, condensed: Any = None, second_stage: bool = True) -> None:
         from .sqp import CondensedQP, SQPOptions
 
         self.ocp = ocp
@@ -167,7 +175,7 @@ class SQPBackend:
         self.qp = condensed
         self._use_duals = bool(ocp.config.warm_start)
         self._second: Any = None
-        if self.options.second_stage == "exact" and self.options.hessian == "gauss-newton":
+        if second_stage and self.options.second_stage == "exact" and self.options.hessian == "gauss-newton":
             self._second = CondensedQP(
                 ocp, "exact", regularization=self.options.regularization, compile=self.options.compile
             )
@@ -417,7 +425,11 @@ class RTIBackend:
             sensitivities=True,
             compile=self.options.compile,
         )
-        self._init = SQPBackend(ocp, condensed=self.qp)  # converged GN-SQP on the same compiled functions
+        # converged GN-SQP on the same compiled functions, for cold starts and path switches. Without
+        # the exact-Hessian second stage: after the path switches of the pumping cycle it converged to
+        # another local minimum than IPOPT, and RTI tracked the new path worse from there (RMS error of
+        # the run +35 %, docs/performance.md); these steps are rare and not real-time iterations.
+        self._init = SQPBackend(ocp, condensed=self.qp, second_stage=False)
         q, o = self.qp, self.qp.o
         po = q.prep.outputs
         n_p = ocp.layout.size
