@@ -79,7 +79,7 @@ class _Probe:
     backend: Any
     feedback: list[float] = field(default_factory=list)
     preparation: list[float] = field(default_factory=list)
-    u_violation: float = 0.0
+    plans: list[NDArray[np.float64]] = field(default_factory=list)
     reinit: int = 0
 
     def __post_init__(self) -> None:
@@ -98,11 +98,18 @@ class _Probe:
                 self.preparation.append(self.backend.preparation_time)
             else:
                 self.reinit += 1
-        u = res.w[self._u_idx]
-        if np.all(np.isfinite(u)):
-            viol = float(np.max(np.maximum(self._lb - u, 0.0) + np.maximum(u - self._ub, 0.0)))
-            self.u_violation = max(self.u_violation, viol)
+        self.plans.append(res.w)  # checked after the run: the probe must not add to the timed step
         return res
+
+    @property
+    def u_violation(self) -> float:
+        """Largest input-bound violation of the returned plans (finite ones)."""
+        worst = 0.0
+        for w in self.plans:
+            u = w[self._u_idx]
+            if np.all(np.isfinite(u)):
+                worst = max(worst, float(np.max(np.maximum(self._lb - u, 0.0) + np.maximum(u - self._ub, 0.0))))
+        return worst
 
 
 def _stats(x: NDArray[np.float64]) -> dict[str, float]:
