@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -21,13 +21,55 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
 from .codegen import BufferedFunction, compile_functions
-from .controller import MPFController, StepResult, _scalar_speed
+from .controller import StepResult, _scalar_speed
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, dynamics, speed
 from .paths import Path, path_error
 from .wind import ConstantWind, WindModel
 
 __all__ = ["Phase", "Plant", "SimulationResult", "simulate"]
+
+
+class _HasDt(Protocol):
+    @property
+    def dt(self) -> float: ...
+
+
+class ClosedLoopController(Protocol):
+    """What :func:`simulate` needs from a controller.
+
+    :class:`~kitempfc.controller.MPFController` and
+    :class:`~kitempfc.field_controller.FieldController` implement it.
+    """
+
+    @property
+    def config(self) -> _HasDt:
+        """Options with the sampling time ``dt`` [s]."""
+        ...
+
+    @property
+    def kite(self) -> KiteParameters:
+        """Kite parameters (glide ratio, tether length, turn-rate limit)."""
+        ...
+
+    def reset(self, tau: float | None = None) -> None:
+        """Forget internal state before a run."""
+        ...
+
+    def set_path(self, path: Path) -> None:
+        """Switch the reference path (same family)."""
+        ...
+
+    def step(
+        self,
+        q: ArrayLike,
+        *,
+        wind: ArrayLike = ...,
+        tether_length: float | None = ...,
+        reel_rate: float = ...,
+    ) -> StepResult:
+        """Input for the measured state."""
+        ...
 
 
 class Plant:
@@ -196,7 +238,7 @@ class SimulationResult:
 
 
 def simulate(
-    controller: MPFController,
+    controller: ClosedLoopController,
     q0: ArrayLike,
     phases: Sequence[Phase],
     *,
@@ -212,7 +254,10 @@ def simulate(
 
     Parameters
     ----------
-    controller : MPFController
+    controller : ClosedLoopController
+        An :class:`~kitempfc.controller.MPFController`, a
+        :class:`~kitempfc.field_controller.FieldController` or anything with
+        the same ``config.dt``, ``kite``, ``reset``, ``set_path`` and ``step``.
         Reset before the run; its sampling time is the simulation's.
     q0 : array_like (3,)
         Initial kite state, inside Q.
