@@ -22,6 +22,9 @@ from ._casadi import SUCCESS_STATUSES, make_nlpsol
 from .errors import ConfigurationError, SolverError
 from .problem import NU, NX, OCP, default_solver_options
 
+_STALL_ITER = 10  # Gauss-Newton iterations after which a far-from-converged run is handed over
+_STALL_KKT = 1e-3
+
 __all__ = [
     "BACKENDS",
     "Backend",
@@ -255,7 +258,13 @@ class SQPBackend:
         warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
         self._best_err = math.inf
         max_iter = opts.max_iter if warm else opts.cold_max_iter
-        state, it = self._iterate(self.qp, w0, p, lam_x0 if warm else None, lam_g0 if warm else None, max_iter)
+        # with a second stage to go to, a Gauss-Newton run that is still far from converged after
+        # _STALL_ITER iterations (KKT residual > _STALL_KKT; the steps Gauss-Newton finishes are at
+        # ~1e-5 there, linear rate ~0.3) hands over early instead of using all max_iter iterations
+        stall = self._second is not None and warm
+        state, it = self._iterate(
+            self.qp, w0, p, lam_x0 if warm else None, lam_g0 if warm else None, max_iter, stall_check=stall
+        )
         if state == "converged":
             return self._converged(self.qp, it, "Solve_Succeeded")
         second = self._second
@@ -293,8 +302,13 @@ class SQPBackend:
         lam_x0: NDArray[np.float64] | None,
         lam_g0: NDArray[np.float64] | None,
         max_iter: int,
+        *,
+        stall_check: bool = False,
     ) -> tuple[str, int]:
-        """SQP iterations on the condensed QP ``qp``; returns ``("converged" | "max-iter" | "qp-failed", it)``.
+        """SQP iterations on the condensed QP ``qp``; returns ``(state, iterations)``.
+
+        ``state`` is ``"converged"``, ``"max-iter"``, ``"stalled"`` (``stall_check``: KKT residual
+        still above ``_STALL_KKT`` after ``_STALL_ITER`` iterations) or ``"qp-failed"``.
 
         On return ``qp.w``, ``qp.lam_x``, ``qp.lam_g`` hold the last iterate; the best
         near-converged iterate (KKT residual < 1e-2) is kept for the IPOPT fallback.
@@ -328,6 +342,9 @@ class SQPBackend:
                 np.copyto(self._best_lam_g, qp.lam_g)
             if it == max_iter or not math.isfinite(err):
                 break
+            if stall_check and it == _STALL_ITER and err > _STALL_KKT:
+                self.last_kkt = err
+                return "stalled", it
             if exact:
                 qp.convexify()
             solve_qp()

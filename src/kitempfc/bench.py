@@ -132,11 +132,12 @@ def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps:
     build = time.perf_counter() - t0
     probe = _Probe(ctrl.backend)
     plant = Plant(sc.kite)
-    solve, iters, walls, rms, rms_steady, succ = [], [], [], [], [], []
+    solve, iters, walls, rms, rms_steady, succ, rti_steps = [], [], [], [], [], [], []
     u_applied_viol = 0.0
     for _ in range(reps):
         res = simulate(ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, plant=plant, duration=duration, name=name)
         solve.append(res.solve_time)
+        rti_steps.append(res.solve_time[np.asarray(res.status) == "rti"])  # real-time iterations only
         iters.append(res.iterations)
         walls.append(res.wall_time)
         succ.append(res.success)
@@ -180,6 +181,7 @@ def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps:
         row["preparation"] = _stats(np.asarray(probe.preparation))
         row["rti_reinit_steps"] = probe.reinit
         row["rti_step_total"] = _stats(np.asarray(probe.feedback) + np.asarray(probe.preparation))
+        row["rti_controller_step"] = _stats(np.concatenate(rti_steps))
         row["compile"] = be.compile_report.mode
     return row
 
@@ -334,8 +336,9 @@ def run(args: argparse.Namespace) -> int:
             extra.append(
                 f"- {r['scenario']}: RTI back-end step (feedback + preparation) mean "
                 f"{_fmt_us(r['rti_step_total']['mean'])} µs, median {_fmt_us(r['rti_step_total']['median'])} µs "
-                f"(controller-level step = solve_time: mean {_fmt_us(r['solve_warm']['mean'])} µs, "
-                f"median {_fmt_us(r['solve_warm']['median'])} µs); "
+                f"(controller-level step = solve_time: mean {_fmt_us(r['rti_controller_step']['mean'])} µs, "
+                f"median {_fmt_us(r['rti_controller_step']['median'])} µs, p99 "
+                f"{_fmt_us(r['rti_controller_step']['p99'])} µs); "
                 f"feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
                 f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
                 f"(after 5 s {rel5:+.1f} %); "
