@@ -24,8 +24,9 @@ norms) is below ``tol``, with a non-monotone Armijo line search on the l1
 merit function. The default Hessian is Gauss–Newton; the exact Hessian of the
 Lagrangian (made positive definite by :meth:`CondensedQP.convexify`) and
 Gauss–Newton plus the curvature of the terminal constraints are options. If
-the SQP does not converge in ``max_iter`` iterations it falls back to IPOPT
-(warm started from its best iterate), so the result is a converged KKT point
+a warm-started Gauss–Newton SQP does not converge in ``max_iter`` iterations, the
+exact-Hessian SQP is run from the same guess (``second_stage``), then IPOPT
+(warm started from the best iterate), so the result is a converged KKT point
 whenever one is found.
 
 :class:`RTIBackend` (``solver="rti"``) is the real-time iteration of Diehl et
@@ -78,7 +79,8 @@ class SQPOptions:
         KKT tolerance (infinity norm of stationarity, primal infeasibility and
         complementarity), > 0. Default 1e-6.
     max_iter : int
-        SQP iterations before falling back, >= 1. Default 30.
+        Gauss–Newton SQP iterations before the second stage / fallback, >= 1. Default 20
+        (with a second stage, a run still above a KKT residual of 1e-3 after 10 hands over early).
     cold_max_iter : int
         The same for a cold start (no multipliers given), >= 1. Default 15: the
         full-step SQP has no globalisation, so far from a solution IPOPT is the
