@@ -91,22 +91,27 @@ def plot_states(result: SimulationResult, *, title: str | None = None) -> Figure
 def plot_errors(
     results: Mapping[str, SimulationResult] | Sequence[SimulationResult], *, tol: float = DEFAULT_TOL
 ) -> Figure:
-    """Fig. 4: path-following error of several runs on a log scale.
+    """Fig. 4: path-following errors of several runs on a log scale.
 
-    Solid: position error ``||(e_theta, e_phi)||``; dotted: geometric distance to the path.
+    Top: position error ``||(e_theta, e_phi)||`` to the virtual point; bottom: geometric
+    distance to the path. Line styles differ so that overlapping runs stay visible.
     """
     runs = list(results.values()) if isinstance(results, Mapping) else list(results)
-    fig, ax = plt.subplots(figsize=(8.0, 4.2), constrained_layout=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True, constrained_layout=True)
+    styles = ("-", "--", "-.", ":")
+    widths = (1.6, 1.2, 1.0, 1.0)
     for i, r in enumerate(runs):
-        col = f"C{i}"
-        ax.semilogy(r.t, np.maximum(position_error(r), 1e-8), color=col, lw=1.0, label=f"{r.name}: $\\|e_{{pos}}\\|$")
-        ax.semilogy(r.t, np.maximum(distance_series(r), 1e-8), ":", color=col, lw=0.8, label=f"{r.name}: distance")
-    ax.axhline(tol, color="k", lw=0.6, ls="--", label=f"{tol} rad")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("error [rad]")
-    ax.set_title("Path-following errors")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, ncol=2)
+        kw = {"color": f"C{i}", "ls": styles[i % 4], "lw": widths[i % 4], "label": r.name}
+        axes[0].semilogy(r.t, np.maximum(position_error(r), 1e-8), **kw)
+        axes[1].semilogy(r.t, np.maximum(distance_series(r), 1e-8), **kw)
+    axes[0].set_ylabel(r"$\|(e_\vartheta, e_\varphi)\|$ [rad]")
+    axes[1].set_ylabel("distance to path [rad]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title("Path-following errors")
+    for ax in axes:
+        ax.axhline(tol, color="k", lw=0.6, ls="--")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8, ncol=4, loc="upper right")
     return fig
 
 
