@@ -143,7 +143,7 @@ def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tupl
 
 def test_fast_state_validation_matches_check_state() -> None:
     """The controller's scalar validation of the measured state accepts and rejects as check_state."""
-    from kitempfc.controller import _measured_state, _wrap
+    from kitempfc.controller import _measured_state
     from kitempfc.model import check_state, wrap_angle
 
     good = [(0.6, 0.2, 0.3), [0.0, -1.5, 40.0], np.array([0.6, 0.2, -7.0]), np.array([[0.6], [0.2], [0.3]])]
@@ -157,7 +157,7 @@ def test_fast_state_validation_matches_check_state() -> None:
             check_state(q, name="q")
         assert str(fast.value) == str(ref.value)
     for a in (-math.pi, math.pi, 3 * math.pi, -3 * math.pi, 0.0, 1e-17, -1e3, 7.5, -2.2):
-        assert _wrap(a) == wrap_angle(a)
+        assert wrap_angle(a) == wrap_angle(np.array([a]))[0]  # scalar fast path == numpy path
 
 
 def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], monkeypatch: pytest.MonkeyPatch) -> None:

@@ -128,3 +128,13 @@ def test_check_state_copies():
     out = check_state(q)
     out[2] = 0.0
     assert q[2] == 7.0
+
+
+def test_scalar_fast_path_matches_numpy():
+    """Python floats take the math path; it gives the numpy result."""
+    q = (0.5, 0.1, 0.3)
+    s_math = speed(q, (10.0, 2.0), 5.0, 100.0, 0.5)
+    s_np = speed(np.array(q)[:, None], np.array([10.0, 2.0]), 5.0, 100.0, 0.5)
+    assert type(s_math) is float
+    assert s_math == pytest.approx(float(s_np[0]), rel=1e-15)
+    np.testing.assert_allclose(dynamics(q, 1.0, 0.3), dynamics(np.array(q), 1.0, 0.3), rtol=1e-15)

@@ -27,7 +27,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -208,30 +208,8 @@ class BufferedFunction:
         outputs: Sequence[NDArray[np.float64] | None] | None = None,
     ) -> None:
         self.function = f
-        given = list(inputs) if inputs is not None else []
-        given += [None] * (f.n_in() - len(given))
-        self.inputs: list[NDArray[np.float64]] = []
-        for i in range(f.n_in()):
-            arr = given[i]
-            if arr is None:
-                arr = np.zeros(f.nnz_in(i))
-            if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != f.nnz_in(i):
-                raise ConfigurationError(
-                    f"input {i} of {f.name()} must be a contiguous float64 array of size {f.nnz_in(i)}"
-                )
-            self.inputs.append(arr)
-        given_out = list(outputs) if outputs is not None else []
-        given_out += [None] * (f.n_out() - len(given_out))
-        self.outputs: list[NDArray[np.float64]] = []
-        for i in range(f.n_out()):
-            arr = given_out[i]
-            if arr is None:
-                arr = np.zeros(f.nnz_out(i))
-            if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != f.nnz_out(i):
-                raise ConfigurationError(
-                    f"output {i} of {f.name()} must be a contiguous float64 array of size {f.nnz_out(i)}"
-                )
-            self.outputs.append(arr)
+        self.inputs = _buffers(f, inputs, f.n_in(), f.nnz_in, "input")
+        self.outputs = _buffers(f, outputs, f.n_out(), f.nnz_out, "output")
         self._buf, self._eval = f.buffer()
         for i, arr in enumerate(self.inputs):
             self._buf.set_arg(i, memoryview(arr))  # type: ignore[call-arg, arg-type]  # SWIG: (buffer, size) in one
@@ -252,3 +230,24 @@ class BufferedFunction:
             dst[:] = src  # 1-D arrays of the input's size, or scalars (broadcast)
         self._eval()
         return [o.copy() for o in self.outputs]
+
+
+def _buffers(
+    f: ca.Function,
+    given: Sequence[NDArray[np.float64] | None] | None,
+    count: int,
+    nnz: Callable[[int], int],
+    kind: str,
+) -> list[NDArray[np.float64]]:
+    """Arrays bound to the inputs or outputs of ``f``: the given ones (checked) or new zeros."""
+    arrays = list(given) if given is not None else []
+    arrays += [None] * (count - len(arrays))
+    out: list[NDArray[np.float64]] = []
+    for i in range(count):
+        arr = arrays[i]
+        if arr is None:
+            arr = np.zeros(nnz(i))
+        if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != nnz(i):
+            raise ConfigurationError(f"{kind} {i} of {f.name()} must be a contiguous float64 array of size {nnz(i)}")
+        out.append(arr)
+    return out

@@ -46,22 +46,13 @@ from . import _validate as v
 from .backends import BackendResult, RTIBackend, make_backend
 from .codegen import BufferedFunction
 from .errors import ConfigurationError, StateError
-from .model import PHI_MAX, THETA_MAX, KiteParameters, check_state
+from .model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
 from .paths import Path
 from .problem import NU, NX, OCP, MPFCConfig
 
 __all__ = ["FallbackPolicy", "MPFController", "StepResult"]
 
 _TWO_PI = 2.0 * math.pi
-
-
-def _scalar_speed(theta: float, phi: float, gamma: float, wx: float, wy: float, E: float, L: float, z: float) -> float:
-    """:func:`kitempfc.model.speed` on Python floats (same operations in the same order, ~1 µs)."""
-    along = wx * math.cos(phi) + wy * math.sin(phi)
-    w_n = -math.sin(theta) * along
-    w_e = -wx * math.sin(phi) + wy * math.cos(phi)
-    w_r = math.cos(theta) * along
-    return (w_n * math.cos(gamma) + w_e * math.sin(gamma) + E * (w_r - z)) / L
 
 
 def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
@@ -82,12 +73,6 @@ def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
             return th, ph, ga
     qv = check_state(q, name=name)
     return float(qv[0]), float(qv[1]), float(qv[2])
-
-
-def _wrap(angle: float) -> float:
-    """:func:`kitempfc.model.wrap_angle` for one float (``np.mod`` and ``%`` agree on floats)."""
-    wrapped = (angle + math.pi) % _TWO_PI - math.pi
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 @dataclass(frozen=True)
@@ -294,7 +279,7 @@ class MPFController:
         StepResult
         """
         th, ph, ga = _measured_state(q, "measured state q")
-        ga = _wrap(ga)
+        ga = wrap_angle(ga)
         wa: Any = wind
         tw = type(wa)
         if ((tw is tuple or tw is list) and len(wa) == 2) or (tw is np.ndarray and wa.shape == (2,)):
@@ -310,7 +295,7 @@ class MPFController:
         z = v.finite("reel_rate", reel_rate, unit="m/s")
         E = self.kite.glide_ratio
         if speed_estimate is None:
-            s0 = _scalar_speed(th, ph, ga, wx, wy, E, L, z)
+            s0 = speed((th, ph, ga), (wx, wy), E, L, z)
         else:
             s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
         qv = np.array([th, ph, ga])

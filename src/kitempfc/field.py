@@ -112,6 +112,21 @@ class FieldProblem:
     c: FloatArray
     s: FloatArray
 
+    def flat(self) -> FieldProblem:
+        """The same data with the leading dimensions flattened into one of length ``K``."""
+        return FieldProblem(
+            F=self.F.reshape(-1, 3, 2),
+            e=self.e.reshape(-1, 3),
+            m=self.m.reshape(-1, 3),
+            S=self.S.reshape(-1, 3, 3),
+            g=self.g.reshape(-1, 2),
+            P=self.P.reshape(-1, 2, 2),
+            H=self.H.reshape(-1, 2, 2),
+            h=self.h.reshape(-1, 2),
+            c=self.c.reshape(-1),
+            s=self.s.reshape(-1),
+        )
+
 
 @dataclass(frozen=True)
 class FieldResult:
@@ -533,12 +548,9 @@ def _kkt_residual(pb: FieldProblem, w: FloatArray, lam: FloatArray, mu: FloatArr
     ``(P + I) w - h + lam g + 2 mu H w`` by ``1 + |(P+I)w| + |h| + |lam g| + |2 mu H w|``,
     (11c) by ``s^2``, (11b) and complementarity by ``|g||w| + c``, and ``lam >= 0``.
     """
-    P = pb.P.reshape(-1, 2, 2)
-    H = pb.H.reshape(-1, 2, 2)
-    g = pb.g.reshape(-1, 2)
-    h = pb.h.reshape(-1, 2)
-    c = pb.c.reshape(-1)
-    s2 = pb.s.reshape(-1) ** 2
+    fp = pb.flat()
+    P, H, g, h, c = fp.P, fp.H, fp.g, fp.h, fp.c
+    s2 = fp.s**2
     with np.errstate(invalid="ignore", divide="ignore"):
         Bw = _mv(P, w) + w
         Hw = _mv(H, w)
@@ -829,12 +841,9 @@ def reference_solution(pb: FieldProblem, *, starts: int = 8, feas_tol: float = 1
     ``feas_tol`` is relative (to ``s^2`` for (11c) and ``|g||w| + c`` for (11b)).
     """
     solver = _nlp_solver()
-    P = pb.P.reshape(-1, 2, 2)
-    H = pb.H.reshape(-1, 2, 2)
-    g = pb.g.reshape(-1, 2)
-    h = pb.h.reshape(-1, 2)
-    c = pb.c.reshape(-1)
-    s2 = pb.s.reshape(-1) ** 2
+    fp = pb.flat()
+    P, H, g, h, c = fp.P, fp.H, fp.g, fp.h, fp.c
+    s2 = fp.s**2
     K = c.size
     const = 0.5 * h[:, 0]  # h_1 = ||m||_{Q_f}^2
     w_best = np.full((K, 2), np.nan)
@@ -870,12 +879,9 @@ def ellipse_scan(pb: FieldProblem, *, samples: int = 20000) -> FloatArray:
     ``H`` is regular; points violating (11b) are dropped. An upper bound of the
     true minimum (``inf`` if no sample is feasible, NaN where ``H`` is singular).
     """
-    H = pb.H.reshape(-1, 2, 2)
-    P = pb.P.reshape(-1, 2, 2)
-    g = pb.g.reshape(-1, 2)
-    h = pb.h.reshape(-1, 2)
-    c = pb.c.reshape(-1)
-    s = np.abs(pb.s.reshape(-1))
+    fp = pb.flat()
+    P, H, g, h, c = fp.P, fp.H, fp.g, fp.h, fp.c
+    s = np.abs(fp.s)
     eta, U = np.linalg.eigh(H)
     regular = eta[:, 0] > 1e-10 * np.maximum(eta[:, 1], 1e-300)
     t = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)

@@ -95,11 +95,21 @@ class KiteParameters:
 
 
 def _lib(*args: Any) -> Any:
-    """Return the casadi module if any argument is symbolic/DM, else numpy."""
+    """Pick the maths module for the arguments.
+
+    ``casadi`` if any argument is symbolic or a DM, the scalar ``math`` module
+    if all are plain Python numbers (about 1 µs per model evaluation on the
+    controller's per-step path), else ``numpy`` (element-wise on arrays).
+    """
+    scalar = True
     for a in args:
+        t = type(a)
+        if t is float or t is int:
+            continue
         if isinstance(a, (ca.SX, ca.MX, ca.DM)):
             return ca
-    return np
+        scalar = False
+    return math if scalar else np
 
 
 def wind_components(theta: Any, phi: Any, wind: Any) -> tuple[Any, Any, Any]:
@@ -113,8 +123,8 @@ def wind_components(theta: Any, phi: Any, wind: Any) -> tuple[Any, Any, Any]:
         Horizontal wind vector ``(v_x, v_y)`` [m/s] in the ground frame whose x
         axis points downwind of the ground station at ``phi = 0``.
     """
-    xp = _lib(theta, phi, wind)
     vx, vy = wind[0], wind[1]
+    xp = _lib(theta, phi, vx, vy)
     along = vx * xp.cos(phi) + vy * xp.sin(phi)
     w_n = -xp.sin(theta) * along
     w_e = -vx * xp.sin(phi) + vy * xp.cos(phi)
@@ -139,7 +149,7 @@ def speed(q: Any, wind: Any, glide_ratio: Any, tether_length: Any, reel_rate: An
         :math:`z = \\dot L` [m/s], positive for reel-out.
     """
     theta, phi, gamma = q[0], q[1], q[2]
-    xp = _lib(theta, phi, gamma, wind, glide_ratio, tether_length, reel_rate)
+    xp = _lib(theta, phi, gamma, wind[0], wind[1], glide_ratio, tether_length, reel_rate)
     w_n, w_e, w_r = wind_components(theta, phi, wind)
     return (w_n * xp.cos(gamma) + w_e * xp.sin(gamma) + glide_ratio * (w_r - reel_rate)) / tether_length
 
@@ -156,6 +166,8 @@ def dynamics(q: Any, u_gamma: Any, s: Any) -> Any:
     phi_dot = s * xp.sin(gamma) / xp.cos(theta)
     if xp is ca:
         return ca.vertcat(theta_dot, phi_dot, u_gamma)
+    if xp is math:
+        return np.array([theta_dot, phi_dot, float(u_gamma)])
     return np.array([theta_dot, phi_dot, np.broadcast_to(u_gamma, np.shape(theta_dot))])
 
 
@@ -167,6 +179,9 @@ def wrap_angle(angle: Any) -> Any:
     xp = _lib(angle)
     if xp is ca:
         return ca.atan2(ca.sin(angle), ca.cos(angle))
+    if xp is math:  # one Python number: float arithmetic, same result as np.mod
+        w = (angle + math.pi) % (2 * math.pi) - math.pi
+        return math.pi if w == -math.pi else float(w)
     wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, 2 * np.pi) - np.pi
     wrapped = np.where(wrapped == -np.pi, np.pi, wrapped)
     return wrapped if np.ndim(angle) else float(wrapped)

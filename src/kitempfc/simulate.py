@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _validate as v
 from .codegen import BufferedFunction, compile_functions
-from .controller import StepResult, _scalar_speed
+from .controller import StepResult
 from .errors import ConfigurationError, StateError
 from .model import KiteParameters, check_state, dynamics, speed
 from .paths import Path, path_error
@@ -332,7 +332,7 @@ def simulate(
         e_log[k] = res.error
         L_log[k] = L
         z_log[k] = z
-        s_log[k] = _scalar_speed(th, phi, ga, float(wv[0]), float(wv[1]), E, L, z)
+        s_log[k] = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
         success_log[k] = res.success
         iter_log[k] = res.iterations
         time_log[k] = res.solve_time
