@@ -176,6 +176,51 @@ def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], mo
         SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"compile": "always"}), fam))
 
 
+def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The C loop (kitempfc._cloop) runs the same algorithm: same closed loop, step for step."""
+    runs = []
+    for use_c in (True, False):
+        ctrl = k.MPFController(k.lemniscate())
+        assert ctrl.backend.qp.loop is not None, ctrl.backend.qp.loop_reason
+        ctrl.backend.use_c_loop = use_c
+        runs.append(simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 3.0)]))
+    a, b = runs
+    assert np.array_equal(a.iterations, b.iterations)
+    assert a.status == b.status
+    assert np.max(np.abs(a.u - b.u)) <= 1e-12
+    assert np.max(np.abs(a.q - b.q)) <= 1e-12
+    # without compilation there is no C loop, and the reason says why
+    monkeypatch.setenv("KITEMPFC_CC", "none")
+    interp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family))
+    assert interp.qp.loop is None
+    assert "not compiled" in interp.qp.loop_reason
+
+
+def test_compiled_sqp_loops_release_their_memory_slots() -> None:
+    """More loops than the generated QP's memory slots (64), created and dropped in turn."""
+    import gc
+
+    from kitempfc._cloop import CompiledLoop
+
+    qp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family)).qp
+    loop = qp.loop
+    assert loop is not None
+    args = (loop._so_path, loop._prefix, *loop._keep[:2], loop._keep[3])
+    for _ in range(70):
+        extra = CompiledLoop(*args)
+        assert extra.ok, extra.reason
+        del extra
+        gc.collect()
+    for _ in range(2):  # fill the free slots (other loops of this process may hold some), then free them
+        alive = [CompiledLoop(*args) for _ in range(64)]
+        n_ok = sum(x.ok for x in alive)
+        assert 0 < n_ok <= 63  # qp.loop holds one slot
+        assert [x.ok for x in alive] == [True] * n_ok + [False] * (64 - n_ok)
+        assert "CASADI_MAX_NUM_THREADS" in alive[-1].reason
+        del alive
+        gc.collect()
+
+
 def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
     fam = k.lemniscate().family
     assert k.MPFCConfig().solver == "auto"

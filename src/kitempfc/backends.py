@@ -199,6 +199,9 @@ class SQPBackend:
         self._u_lb = ocp.lbw[self._u_idx]
         self._u_ub = ocp.ubw[self._u_idx]
         self._u_tmp = np.zeros(self._u_idx.size)
+        #: Run the Gauss-Newton iterations in the compiled loop when it is available
+        #: (``CondensedQP.loop``); ``False`` runs the Python loop (same iterates, slower).
+        self.use_c_loop = True
 
     @property
     def compile_report(self) -> Any:
@@ -323,6 +326,25 @@ class SQPBackend:
             qp.lam_g[:] = 0.0
         exact = qp.hessian != "gauss-newton"  # may be indefinite: convexify
         line_search = self.options.line_search
+        loop = qp.loop
+        if loop is not None and self.use_c_loop:
+            # the same algorithm, compiled (kitempfc._cloop): one foreign call per solve
+            r = loop.run(
+                tol=self.options.tol,
+                max_iter=max_iter,
+                stall_check=stall_check,
+                stall_iter=_STALL_ITER,
+                stall_kkt=_STALL_KKT,
+                line_search=line_search,
+                best_err=self._best_err,
+            )
+            self.last_kkt = r.kkt
+            if r.best_err < self._best_err:
+                self._best_err = r.best_err
+                np.copyto(self._best_w, qp.best_w)
+                np.copyto(self._best_lam_x, qp.best_lam_x)
+                np.copyto(self._best_lam_g, qp.best_lam_g)
+            return r.state, r.iterations
         self._nu = 0.0
         self._merit_hist = []
         tol = self.options.tol

@@ -99,11 +99,11 @@ class CompileReport:
     reason: str = ""
 
 
-def _code_key(source: str, compiler: str) -> str:
+def _code_key(source: str, compiler: str, extra_flags: Sequence[str] = ()) -> str:
     h = hashlib.sha256()
     h.update(source.encode())
     h.update(compiler.encode())
-    h.update(" ".join(CFLAGS).encode())
+    h.update(" ".join((*CFLAGS, *extra_flags)).encode())
     h.update(ca.CasadiMeta.version().encode())
     return h.hexdigest()[:20]
 
@@ -114,6 +114,9 @@ def compile_functions(
     *,
     mode: CompileMode = "auto",
     directory: Path | None = None,
+    extra_source: str = "",
+    extra_flags: Sequence[str] = (),
+    extra_functions: Sequence[ca.Function] = (),
 ) -> tuple[list[ca.Function], CompileReport]:
     """Compile ``functions`` into one cached shared object and load them.
 
@@ -129,6 +132,13 @@ def compile_functions(
         ``"never"``: return the functions unchanged.
     directory : Path, optional
         Cache directory (default :func:`cache_dir`).
+    extra_source : str
+        Hand-written C code appended to the generated file (it may call the
+        generated functions by name, e.g. the compiled SQP loop of :mod:`kitempfc._cloop`).
+    extra_flags : sequence of str
+        Further compiler arguments (include directories, libraries), part of the cache key.
+    extra_functions : sequence of casadi.Function
+        Functions generated into the same file for ``extra_source`` to call, but not loaded.
 
     Returns
     -------
@@ -147,10 +157,10 @@ def compile_functions(
             raise ConfigurationError("compile='always' but no C compiler was found (set CC or KITEMPFC_CC)")
         return funcs, CompileReport("interpreted", reason="no C compiler found")
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in funcs:
+    for f in [*funcs, *extra_functions]:
         cg.add(f)
-    source = cg.dump()
-    key = _code_key(source, compiler)
+    source = cg.dump() + extra_source
+    key = _code_key(source, compiler, extra_flags)
     root = (directory if directory is not None else cache_dir()) / key
     so_path = root / f"{name}.so"
     report_mode = "cached"
@@ -162,7 +172,7 @@ def compile_functions(
                 c_path.write_text(source)
                 tmp_so = Path(tmp) / f"{name}.so"
                 proc = subprocess.run(
-                    [compiler, *CFLAGS, str(c_path), "-o", str(tmp_so), "-lm"],
+                    [compiler, *CFLAGS, str(c_path), "-o", str(tmp_so), *extra_flags, "-lm"],
                     capture_output=True,
                     text=True,
                     timeout=300,

@@ -50,6 +50,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
+from ._casadi import daqp_build_flags
+from ._cloop import CompiledLoop, loop_source
 from .codegen import COMPILE_MODES, BufferedFunction, CompileMode, CompileReport, compile_functions
 from .errors import ConfigurationError
 from .problem import NU, NX, OCP
@@ -191,6 +193,10 @@ class CondensedQP:
         Also output the derivative of the QP vector data with respect to ``p``
         (for the RTI feedback phase).
     compile : {"auto", "always", "never"}
+    c_loop : bool
+        Compile the Gauss–Newton SQP loop as well (:mod:`kitempfc._cloop`; only for
+        ``hessian="gauss-newton"``, when the functions are compiled and DAQP's headers
+        ship with CasADi). Default on.
 
     Attributes
     ----------
@@ -203,6 +209,8 @@ class CondensedQP:
         Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U, gf, p)`` (prep and QP outputs);
         outputs ``(w_new, lam_g, lam_x, line-search data)``.
     report : CompileReport
+    loop : CompiledLoop or None
+        The compiled Gauss–Newton SQP loop, if built (see ``c_loop``).
     """
 
     def __init__(
@@ -213,6 +221,7 @@ class CondensedQP:
         regularization: float = 1e-10,
         sensitivities: bool = False,
         compile: CompileMode = "auto",
+        c_loop: bool = True,
     ) -> None:
         ocp = _sx_ocp(ocp)
         self.ocp = ocp
@@ -417,15 +426,6 @@ class CondensedQP:
             s_m0, s_Dm = ca.SX.sym("m0", n_w), ca.SX.sym("Dm", n_w, n_p)
             mu_f = ca.Function(f"kmpfc_mupdate_{tag}", [s_p, s_pp, s_m0, s_Dm], [s_m0 + ca.mtimes(s_Dm, dp)])
             funcs += [fb_f, mu_f]
-        funcs, self.report = compile_functions(funcs, f"kmpfc_{tag}{'_s' if sensitivities else ''}", mode=compile)
-        prep_f, expand_f, merit_f = funcs[:3]
-        self._fb_function = funcs[3] if sensitivities else None
-        self._mu_function = funcs[4] if sensitivities else None
-
-        self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
-        self.prep = BufferedFunction(prep_f)
-        self.o = {nm: i for i, nm in enumerate(names)}
-        po = self.prep.outputs
         qp_f = ca.conic(
             "kmpfc_qp",
             "daqp",
@@ -436,6 +436,31 @@ class CondensedQP:
             # the unnormalised violation far below the KKT tolerance.
             {"error_on_fail": False, "daqp": {"primal_tol": _DAQP_PRIMAL_TOL}},
         )
+        # The Gauss-Newton SQP loop itself is compiled too (kitempfc._cloop), together with the
+        # generated DAQP QP it calls, when the CasADi wheel provides DAQP's headers and library.
+        daqp_flags = daqp_build_flags() if (hessian == "gauss-newton" and c_loop) else None
+        loop_prefix = f"kmpfc_loop_{tag}"
+        extra = ""
+        if daqp_flags is not None:
+            extra = loop_source(loop_prefix, prep_f.name(), qp_f.name(), expand_f.name(), merit_f.name())
+        funcs, self.report = compile_functions(
+            funcs,
+            f"kmpfc_{tag}{'_s' if sensitivities else ''}{'_l' if daqp_flags is not None else ''}",
+            mode=compile,
+            extra_source=extra,
+            extra_flags=daqp_flags or (),
+            # the generated QP is called by the C loop only; Python keeps the plug-in (same numbers)
+            extra_functions=[qp_f] if daqp_flags is not None else (),
+        )
+        prep_f, expand_f, merit_f = funcs[:3]
+        self._fb_function = funcs[3] if sensitivities else None
+        self._mu_function = funcs[4] if sensitivities else None
+        loop_compiled = daqp_flags is not None and self.report.mode != "interpreted"
+
+        self.n_u, self.n_A, self.n_w, self.n_g = n_u, n_A, n_w, n_g
+        self.prep = BufferedFunction(prep_f)
+        self.o = {nm: i for i, nm in enumerate(names)}
+        po = self.prep.outputs
         qp_in: list[NDArray[np.float64] | None] = [None] * qp_f.n_in()
         for qname, oname in (("h", "H"), ("g", "g"), ("a", "A"), ("lba", "lbA"), ("uba", "ubA")):
             qp_in[qp_f.index_in(qname)] = po[self.o[oname]]
@@ -500,6 +525,36 @@ class CondensedQP:
         eo = self.expand.outputs
         self.w_new, self.lam_g_new, self.lam_x_new = eo[0], eo[1], eo[2]
         self.ls_data = eo[3]  # (max |lambda_QP|, gf'dz, f(w_new), |c(w_new)|_1)
+        self.best_w = np.zeros(n_w)
+        self.best_lam_x = np.zeros(n_w)
+        self.best_lam_g = np.zeros(n_g)
+        self.loop: CompiledLoop | None = None
+        #: Why :attr:`loop` is ``None`` ("" if it is built).
+        self.loop_reason = ""
+        if not loop_compiled:
+            if not (hessian == "gauss-newton" and c_loop):
+                self.loop_reason = "not requested (c_loop=False or a Hessian other than Gauss-Newton)"
+            elif daqp_flags is None:
+                self.loop_reason = "DAQP headers/library not found in the CasADi wheel"
+            else:
+                self.loop_reason = f"functions not compiled: {self.report.reason}"
+        else:
+            qp_bf = self.qp
+            self.loop = CompiledLoop(
+                self.report.path,
+                loop_prefix,
+                {
+                    "prep": (self.prep.inputs, self.prep.outputs),
+                    "qp": (qp_bf.inputs, qp_bf.outputs),
+                    "expand": (self.expand.inputs, self.expand.outputs),
+                    "merit": (self.merit.inputs, self.merit.outputs),
+                },
+                (self.best_w, self.best_lam_x, self.best_lam_g),
+                (n_w, n_g, self.o["kkt"], self.o["f"], self.o["viol"], qp_f.index_out("cost")),
+            )
+            if not self.loop.ok:
+                self.loop_reason = self.loop.reason
+                self.loop = None
 
     @property
     def compile_report(self) -> CompileReport:
