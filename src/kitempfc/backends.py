@@ -165,13 +165,18 @@ class SQPBackend:
     name = "sqp"
 
     def __init__(self, ocp: OCP, *, condensed: Any = None, second_stage: bool = True) -> None:
-        from .sqp import CondensedQP, SQPOptions
+        from .sqp import COLD_SQP_EXACT_ITER, COLD_SQP_GN_ITER, CondensedQP, SQPOptions
 
         self.ocp = ocp
         self.options = SQPOptions.from_mapping(ocp.config.solver_options, self.name)
+        self._cold_sqp_iter = (COLD_SQP_GN_ITER, COLD_SQP_EXACT_ITER)
         if condensed is None:
             condensed = CondensedQP(
-                ocp, self.options.hessian, regularization=self.options.regularization, compile=self.options.compile
+                ocp,
+                self.options.hessian,
+                regularization=self.options.regularization,
+                compile=self.options.compile,
+                c_loop=self.options.c_loop,
             )
         elif condensed.hessian != self.options.hessian:
             self.options = replace(self.options, hessian=condensed.hessian)
@@ -201,7 +206,7 @@ class SQPBackend:
         self._u_tmp = np.zeros(self._u_idx.size)
         #: Run the Gauss-Newton iterations in the compiled loop when it is available
         #: (``CondensedQP.loop``); ``False`` runs the Python loop (same iterates, slower).
-        self.use_c_loop = True
+        self.use_c_loop = self.options.c_loop
 
     @property
     def compile_report(self) -> Any:
@@ -260,7 +265,8 @@ class SQPBackend:
         opts = self.options
         warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
         self._best_err = math.inf
-        max_iter = opts.max_iter if warm else opts.cold_max_iter
+        cold_sqp = not warm and opts.cold_solver == "sqp"
+        max_iter = opts.max_iter if warm else (self._cold_sqp_iter[0] if cold_sqp else opts.cold_max_iter)
         # with a second stage to go to, a Gauss-Newton run that is still far from converged after
         # _STALL_ITER iterations (KKT residual > _STALL_KKT; the steps Gauss-Newton finishes are at
         # ~1e-5 there, linear rate ~0.3) hands over early instead of using all max_iter iterations
@@ -271,10 +277,17 @@ class SQPBackend:
         if state == "converged":
             return self._converged(self.qp, it, "Solve_Succeeded")
         second = self._second
-        if second is not None and warm:
+        if second is not None and (warm or cold_sqp):
             # Gauss-Newton stalled (neglected curvature of (6d)): the exact Hessian from the same guess
-            self.n_second_stage += 1
-            state2, it2 = self._iterate(second, w0, p, lam_x0, lam_g0, opts.second_max_iter)
+            self.n_second_stage += warm
+            state2, it2 = self._iterate(
+                second,
+                w0,
+                p,
+                lam_x0 if warm else None,
+                lam_g0 if warm else None,
+                opts.second_max_iter if warm else self._cold_sqp_iter[1],
+            )
             it += it2
             if state2 == "converged":
                 return self._converged(second, it, "exact-hessian:Solve_Succeeded")

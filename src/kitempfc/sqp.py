@@ -61,6 +61,9 @@ __all__ = ["CondensedQP", "SQPOptions", "gauss_newton_residual"]
 Hessian = Literal["exact", "gauss-newton", "gauss-newton-terminal"]
 HESSIANS = ("exact", "gauss-newton", "gauss-newton-terminal")
 _DAQP_PRIMAL_TOL = 1e-10  # see CondensedQP: DAQP normalises the rows before checking feasibility
+#: Iterations of the cold start with ``cold_solver="sqp"`` (Gauss–Newton, then exact Hessian).
+COLD_SQP_GN_ITER = 50
+COLD_SQP_EXACT_ITER = 40
 _BIG = 1e20  # stand-in for infinite bounds in the complementarity measure (the QP gets the true inf)
 
 
@@ -104,6 +107,19 @@ class SQPOptions:
         Gauss–Newton. Ignored when ``hessian`` is not ``"gauss-newton"`` and for cold starts.
     second_max_iter : int
         Iterations of the second stage, >= 1. Default 25.
+    cold_solver : {"ipopt", "sqp"}
+        How a *cold* start (first step, after ``reset()``; one solve per cold-start guess) is
+        finished when ``cold_max_iter`` Gauss–Newton iterations do not converge. ``"ipopt"``
+        (default): IPOPT from the guess (~20 ms per guess). ``"sqp"``: up to
+        ``COLD_SQP_GN_ITER`` (50) Gauss–Newton iterations, then up to ``COLD_SQP_EXACT_ITER``
+        (40) exact-Hessian iterations from the guess, IPOPT only if both fail: ~4× faster
+        (13 vs 58 ms median for the three guesses), but on 61 random states (seed 0) the
+        multi-start then picks a local minimum of higher cost than with IPOPT in 7 and of
+        lower cost in 1 (``docs/performance.md``). For throughput (many short runs).
+    c_loop : bool
+        Run the Gauss–Newton iterations in the compiled C loop (:mod:`kitempfc._cloop`;
+        default on, same iterates as the Python loop, ~1.4× faster per solve). Needs the
+        functions compiled; otherwise the Python loop runs.
     """
 
     hessian: Hessian = "gauss-newton"
@@ -116,6 +132,8 @@ class SQPOptions:
     line_search: bool = True
     second_stage: Literal["exact", "none"] = "exact"
     second_max_iter: int = 25
+    cold_solver: Literal["ipopt", "sqp"] = "ipopt"
+    c_loop: bool = True
 
     def __post_init__(self) -> None:
         if self.hessian not in HESSIANS:
@@ -128,6 +146,10 @@ class SQPOptions:
                 raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
         if self.second_stage not in ("exact", "none"):
             raise ConfigurationError(f"second_stage must be 'exact' or 'none', got {self.second_stage!r}")
+        if not isinstance(self.c_loop, bool):
+            raise ConfigurationError(f"c_loop must be True or False, got {self.c_loop!r}")
+        if self.cold_solver not in ("ipopt", "sqp"):
+            raise ConfigurationError(f"cold_solver must be 'ipopt' or 'sqp', got {self.cold_solver!r}")
         if self.fallback not in ("ipopt", "none"):
             raise ConfigurationError(f"fallback must be 'ipopt' or 'none', got {self.fallback!r}")
         if self.compile not in COMPILE_MODES:
