@@ -60,7 +60,7 @@ typedef struct {
   casadi_real *w_trial; const casadi_real *m_f, *m_v;
   /* best near-converged iterate */
   casadi_real *best_w, *best_lam_x, *best_lam_g;
-  casadi_real *dz;
+  casadi_real *dz, *w_old, *lam_g_old, *lam_x_old;
 } @X@_loop;
 
 static int @X@_setup_call(@X@_call* c, casadi_int n_in, casadi_int n_out, const casadi_real** in,
@@ -101,7 +101,7 @@ CASADI_SYMBOL_EXPORT void @X@_free(void* handle) {
   @X@_free_call(&L->prep, @P@_release); @X@_free_call(&L->qp, @Q@_release);
   @X@_free_call(&L->ex, @E@_release); @X@_free_call(&L->me, @M@_release);
   @P@_decref(); @Q@_decref(); @E@_decref(); @M@_decref();
-  free(L->dz);
+  free(L->dz); free(L->w_old); free(L->lam_g_old); free(L->lam_x_old);
   free(L);
 }
 
@@ -143,12 +143,16 @@ CASADI_SYMBOL_EXPORT void* @X@_new(const casadi_real** prep_in, casadi_real** pr
   L->w_trial = (casadi_real*) me_in[0]; L->m_f = me_out[0]; L->m_v = me_out[1];
   L->best_w = best_w; L->best_lam_x = best_lam_x; L->best_lam_g = best_lam_g;
   L->dz = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
-  if (!L->dz) { @X@_free(L); return 0; }
+  L->w_old = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
+  L->lam_x_old = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
+  L->lam_g_old = (casadi_real*) calloc(L->n_g > 0 ? L->n_g : 1, sizeof(casadi_real));
+  if (!L->dz || !L->w_old || !L->lam_x_old || !L->lam_g_old) { @X@_free(L); return 0; }
   return (void*) L;
 }
 
 /* One Gauss-Newton SQP run from the iterate in the prep inputs; the same algorithm, operation for
- * operation, as SQPBackend._iterate / _line_search. opts: tol, stall_kkt; iopts: max_iter, stall_check,
+ * operation, as SQPBackend._iterate / _line_search: the full step is tried by linearising there (prep
+ * gives its merit terms), a rejected one is backtracked on the merit function. opts: tol, stall_kkt; iopts: max_iter, stall_check,
  * stall_iter, line_search. out: iterations, last kkt, best_err (in/out). Returns the state code. */
 CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long long* iopts, double* out) {
   @X@_loop* L = (@X@_loop*) handle;
@@ -159,8 +163,8 @@ CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long lo
   double hf[5], hv[5];
   int nh = 0;
   long long it;
+  if (@X@_eval(&L->prep, @P@)) { out[0] = 0.0; out[1] = NAN; out[2] = best_err; return 3; }
   for (it = 0; it <= max_iter; ++it) {
-    if (@X@_eval(&L->prep, @P@)) { out[0] = (double) it; out[1] = NAN; out[2] = best_err; return 3; }
     err = L->kkt[3];
     if (err <= tol) { out[0] = (double) it; out[1] = err; out[2] = best_err; return 0; }
     if (err < best_err && err < 1e-2) {
@@ -176,40 +180,47 @@ CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long lo
     @X@_eval(&L->qp, @Q@);
     if (!isfinite(L->qp_cost[0])) { out[0] = (double) it; out[1] = err; out[2] = best_err; return 3; }
     @X@_eval(&L->ex, @E@);
-    double alpha = 1.0;
-    if (line_search) {
-      double lam_max = L->ls[0], gdz = L->ls[1], f_new = L->ls[2], v_new = L->ls[3];
-      double cand = 1.01 * lam_max + 1e-8;
-      if (cand > nu) nu = cand;
-      double v0 = L->viol[0];
-      if (nh == 5) {
-        for (k = 0; k < 4; ++k) { hf[k] = hf[k + 1]; hv[k] = hv[k + 1]; }
-        nh = 4;
-      }
-      hf[nh] = L->f[0]; hv[nh] = v0; ++nh;
-      double phi0 = hf[0] + nu * hv[0];
-      for (k = 1; k < nh; ++k) { double phi = hf[k] + nu * hv[k]; if (phi > phi0) phi0 = phi; }
-      double slope = gdz - nu * v0;
-      if (slope > 0.0) slope = 0.0;
-      if (!(f_new + nu * v_new <= phi0 + 1e-4 * slope)) {
-        for (i = 0; i < n_w; ++i) L->dz[i] = L->w_new[i] - L->w[i];
-        for (j = 0; j < 20; ++j) {
-          alpha *= 0.5;
-          for (i = 0; i < n_w; ++i) { L->w_trial[i] = L->dz[i] * alpha; L->w_trial[i] += L->w[i]; }
-          @X@_eval(&L->me, @M@);
-          if (L->m_f[0] + nu * L->m_v[0] <= phi0 + 1e-4 * alpha * slope) break;
-        }
-      }
-    }
-    if (alpha == 1.0) {
+    if (!line_search) {
       memcpy(L->w, L->w_new, n_w * sizeof(casadi_real));
       memcpy(L->lam_g, L->lam_g_new, n_g * sizeof(casadi_real));
       memcpy(L->lam_x, L->lam_x_new, n_w * sizeof(casadi_real));
-    } else {
-      memcpy(L->w, L->w_trial, n_w * sizeof(casadi_real));
-      for (i = 0; i < n_g; ++i) L->lam_g[i] += alpha * (L->lam_g_new[i] - L->lam_g[i]);
-      for (i = 0; i < n_w; ++i) L->lam_x[i] += alpha * (L->lam_x_new[i] - L->lam_x[i]);
+      @X@_eval(&L->prep, @P@);
+      continue;
     }
+    /* line search (SQPBackend._line_search): full step tried by linearising there */
+    double lam_max = L->ls[0], gdz = L->ls[1];
+    double cand = 1.01 * lam_max + 1e-8;
+    if (cand > nu) nu = cand;
+    double v0 = L->viol[0];
+    if (nh == 5) {
+      for (k = 0; k < 4; ++k) { hf[k] = hf[k + 1]; hv[k] = hv[k + 1]; }
+      nh = 4;
+    }
+    hf[nh] = L->f[0]; hv[nh] = v0; ++nh;
+    double phi0 = hf[0] + nu * hv[0];
+    for (k = 1; k < nh; ++k) { double phi = hf[k] + nu * hv[k]; if (phi > phi0) phi0 = phi; }
+    double slope = gdz - nu * v0;
+    if (slope > 0.0) slope = 0.0;
+    memcpy(L->w_old, L->w, n_w * sizeof(casadi_real));
+    memcpy(L->lam_g_old, L->lam_g, n_g * sizeof(casadi_real));
+    memcpy(L->lam_x_old, L->lam_x, n_w * sizeof(casadi_real));
+    memcpy(L->w, L->w_new, n_w * sizeof(casadi_real));
+    memcpy(L->lam_g, L->lam_g_new, n_g * sizeof(casadi_real));
+    memcpy(L->lam_x, L->lam_x_new, n_w * sizeof(casadi_real));
+    @X@_eval(&L->prep, @P@);
+    if (L->f[0] + nu * L->viol[0] <= phi0 + 1e-4 * slope) continue;
+    double alpha = 1.0;
+    for (i = 0; i < n_w; ++i) L->dz[i] = L->w_new[i] - L->w_old[i];
+    for (j = 0; j < 20; ++j) {
+      alpha *= 0.5;
+      for (i = 0; i < n_w; ++i) { L->w_trial[i] = L->dz[i] * alpha; L->w_trial[i] += L->w_old[i]; }
+      @X@_eval(&L->me, @M@);
+      if (L->m_f[0] + nu * L->m_v[0] <= phi0 + 1e-4 * alpha * slope) break;
+    }
+    memcpy(L->w, L->w_trial, n_w * sizeof(casadi_real));
+    for (i = 0; i < n_g; ++i) L->lam_g[i] = (L->lam_g_new[i] - L->lam_g_old[i]) * alpha + L->lam_g_old[i];
+    for (i = 0; i < n_w; ++i) L->lam_x[i] = (L->lam_x_new[i] - L->lam_x_old[i]) * alpha + L->lam_x_old[i];
+    @X@_eval(&L->prep, @P@);
   }
   out[0] = (double) max_iter; out[1] = err; out[2] = best_err;
   return 1;

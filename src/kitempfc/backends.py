@@ -364,8 +364,8 @@ class SQPBackend:
         kkt = qp.kkt
         prep, solve_qp, expand = qp.prep.eval, qp.qp.eval, qp.expand.eval
         err = math.inf
+        prep()
         for it in range(max_iter + 1):
-            prep()
             err = float(kkt[3])
             if err <= tol:
                 self.last_kkt = err
@@ -387,15 +387,13 @@ class SQPBackend:
                 self.last_kkt = err
                 return "qp-failed", it
             expand()
-            alpha = self._line_search(qp) if line_search else 1.0
-            if alpha == 1.0:
+            if line_search:
+                self._line_search(qp)  # leaves the accepted iterate linearised (prep evaluated)
+            else:
                 qp.w[:] = qp.w_new
                 qp.lam_g[:] = qp.lam_g_new
                 qp.lam_x[:] = qp.lam_x_new
-            else:
-                qp.w[:] = qp.w_trial
-                qp.lam_g += alpha * (qp.lam_g_new - qp.lam_g)
-                qp.lam_x += alpha * (qp.lam_x_new - qp.lam_x)
+                prep()
         self.last_kkt = err
         return "max-iter", max_iter
 
@@ -407,9 +405,13 @@ class SQPBackend:
         (Grippo-Lampariello-Lucidi), so full steps that increase the merit a little
         (Maratos effect of the nonlinear terminal constraints) are still accepted
         and the local convergence of the full-step SQP is kept. The full step is
-        tried first: close to a solution the search costs one merit evaluation.
+        tried first, by linearising there (``prep``, which an accepted step needs
+        anyway, gives its merit terms): close to a solution the search costs nothing
+        extra. A rejected full step is backtracked on the merit function alone, and the
+        accepted trial point is linearised. On return the iterate (``qp.w``, ``qp.lam_g``,
+        ``qp.lam_x``) is the accepted point and the ``prep`` outputs belong to it.
         """
-        lam_max, gdz, f_new, v_new = qp.ls_data.tolist()  # computed with the step by ``expand``
+        lam_max, gdz = qp.ls_data.tolist()  # computed with the step by ``expand``
         self._nu = max(self._nu, 1.01 * lam_max + 1e-8)
         nu = self._nu
         v0 = float(qp.viol[0])
@@ -423,17 +425,32 @@ class SQPBackend:
             if phi > phi0:
                 phi0 = phi
         slope = min(gdz - nu * v0, 0.0)  # directional derivative of the merit along the SQP step
-        if f_new + nu * v_new <= phi0 + 1e-4 * slope:
+        np.copyto(qp.w_old, qp.w)
+        np.copyto(qp.lam_g_old, qp.lam_g)
+        np.copyto(qp.lam_x_old, qp.lam_x)
+        qp.w[:] = qp.w_new
+        qp.lam_g[:] = qp.lam_g_new
+        qp.lam_x[:] = qp.lam_x_new
+        qp.prep.eval()
+        if qp.f[0] + nu * qp.viol[0] <= phi0 + 1e-4 * slope:
             return 1.0
-        dz = qp.w_new - qp.w
+        dz = qp.w_new - qp.w_old
         alpha = 1.0
         for _ in range(20):
             alpha *= 0.5
             np.multiply(dz, alpha, out=qp.w_trial)
-            qp.w_trial += qp.w
+            qp.w_trial += qp.w_old
             qp.merit.eval()
             if qp.merit_f[0] + nu * qp.merit_viol[0] <= phi0 + 1e-4 * alpha * slope:
-                return alpha
+                break
+        qp.w[:] = qp.w_trial
+        np.subtract(qp.lam_g_new, qp.lam_g_old, out=qp.lam_g)
+        qp.lam_g *= alpha
+        qp.lam_g += qp.lam_g_old
+        np.subtract(qp.lam_x_new, qp.lam_x_old, out=qp.lam_x)
+        qp.lam_x *= alpha
+        qp.lam_x += qp.lam_x_old
+        qp.prep.eval()
         return alpha
 
 

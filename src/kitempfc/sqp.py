@@ -228,8 +228,8 @@ class CondensedQP:
     qp : BufferedFunction
         DAQP ``conic`` whose ``h, g, a, lba, uba, lbx, ubx`` are the prep outputs.
     expand : BufferedFunction
-        Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U, gf, p)`` (prep and QP outputs);
-        outputs ``(w_new, lam_g, lam_x, line-search data)``.
+        Inputs ``(w, M, m, HM, hm, Jt, Ablk, du, lam_A, lam_U, gf)`` (prep and QP outputs);
+        outputs ``(w_new, lam_g, lam_x, (max |lambda|, gf'dz))``.
     report : CompileReport
     loop : CompiledLoop or None
         The compiled Gauss–Newton SQP loop, if built (see ``c_loop``).
@@ -415,16 +415,16 @@ class CondensedQP:
             lam[k] = ca.mtimes(Ak.T, lam[k + 1]) - r[list(ocp.x_index[k])]
         lam_g_new = ca.vertcat(*lam, lt)
         w_new = s_w + ca.mtimes(s_M, s_du) + s_m
-        # line-search data of the full step, in the same call: largest multiplier, gf'dz, merit terms at w_new
+        # line-search data of the full step, in the same call: largest multiplier and gf'dz. The merit
+        # terms at w_new come from the next ``prep`` (which the accepted step needs anyway); ``merit``
+        # only evaluates the backtracking trial points.
         merit_f = ca.Function(f"kmpfc_merit_{tag}", [w, p], [J, viol], ["w", "p"], ["f", "viol"])
         s_gf = ca.SX.sym("gf", n_w)
-        s_p = ca.SX.sym("p", ocp.layout.size)
-        f_new, viol_new = merit_f(w_new, s_p)
         lam_max = ca.fmax(ca.mmax(ca.fabs(lam_g_new)), ca.mmax(ca.fabs(lx)))
-        ls_data = ca.vertcat(lam_max, ca.dot(s_gf, w_new - s_w), f_new, viol_new)
+        ls_data = ca.vertcat(lam_max, ca.dot(s_gf, w_new - s_w))
         expand_f = ca.Function(
             f"kmpfc_expand_{tag}",
-            [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU, s_gf, s_p],
+            [s_w, s_M, s_m, s_HM, s_hm, s_Jt, s_A, s_du, s_lA, s_lU, s_gf],
             [w_new, lam_g_new, lx, ls_data],
         )
         funcs = [prep_f, expand_f, merit_f]
@@ -507,7 +507,6 @@ class CondensedQP:
                 qo[qp_f.index_out("lam_a")],
                 qo[qp_f.index_out("lam_x")],
                 po[self.o["gf"]],
-                self.prep.inputs[1],
             ],
         )
         # views used in the loops
@@ -546,7 +545,10 @@ class CondensedQP:
         self.merit_f, self.merit_viol = self.merit.outputs
         eo = self.expand.outputs
         self.w_new, self.lam_g_new, self.lam_x_new = eo[0], eo[1], eo[2]
-        self.ls_data = eo[3]  # (max |lambda_QP|, gf'dz, f(w_new), |c(w_new)|_1)
+        self.ls_data = eo[3]  # (max |lambda_QP|, gf'dz) of the full step
+        self.w_old = np.zeros(n_w)  # the iterate before a step (for backtracking)
+        self.lam_g_old = np.zeros(n_g)
+        self.lam_x_old = np.zeros(n_w)
         self.best_w = np.zeros(n_w)
         self.best_lam_x = np.zeros(n_w)
         self.best_lam_g = np.zeros(n_g)
