@@ -152,8 +152,9 @@ CASADI_SYMBOL_EXPORT void* @X@_new(const casadi_real** prep_in, casadi_real** pr
 
 /* One Gauss-Newton SQP run from the iterate in the prep inputs; the same algorithm, operation for
  * operation, as SQPBackend._iterate / _line_search: the full step is tried by linearising there (prep
- * gives its merit terms), a rejected one is backtracked on the merit function. opts: tol, stall_kkt; iopts: max_iter, stall_check,
- * stall_iter, line_search. out: iterations, last kkt, best_err (in/out). Returns the state code. */
+ * gives its merit terms), a rejected one is backtracked on the merit function.
+ * opts: tol, stall_kkt; iopts: max_iter, stall_check, stall_iter, line_search.
+ * out: iterations, last kkt, best_err (in/out). Returns the state code. */
 CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long long* iopts, double* out) {
   @X@_loop* L = (@X@_loop*) handle;
   const double tol = opts[0], stall_kkt = opts[1];
