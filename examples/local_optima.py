@@ -2,7 +2,10 @@
 
 Run: ``python examples/local_optima.py [--states 60] [--seed 0]``. Prints, for each cold-start
 configuration, how many of the random states it solved, how often the virtual point stalled
-(u_tau ~ 0 over the whole horizon) and how often it reached the least cost found by any of them.
+(u_tau ~ 0 over the whole horizon), how often it reached the least cost found by any of them,
+how often it found a higher one than the default multi-start, and the median time of the cold
+step. The last row is the multi-start with ``solver_options={"cold_solver": "sqp"}`` (the cold
+guesses finished by the exact-Hessian SQP instead of IPOPT, see ``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -13,7 +16,15 @@ import numpy as np
 
 import kitempfc as k
 
-CONFIGS = (("nominal-rate",), ("zero-rate",), ("reference",), ("nominal-rate", "zero-rate", "reference"))
+MULTI = ("nominal-rate", "zero-rate", "reference")
+CONFIGS: tuple[tuple[str, k.MPFCConfig], ...] = (
+    ("nominal-rate", k.MPFCConfig(cold_start=("nominal-rate",))),
+    ("zero-rate", k.MPFCConfig(cold_start=("zero-rate",))),
+    ("reference", k.MPFCConfig(cold_start=("reference",))),
+    ("+".join(MULTI) + " (default)", k.MPFCConfig(cold_start=MULTI)),
+    ("+".join(MULTI) + ", cold_solver=sqp", k.MPFCConfig(cold_start=MULTI, solver_options={"cold_solver": "sqp"})),
+)
+DEFAULT = 3  # index of the default configuration in CONFIGS
 
 
 def main() -> None:
@@ -26,24 +37,28 @@ def main() -> None:
         np.array([rng.uniform(0.3, 0.8), rng.uniform(-0.7, 0.7), rng.uniform(-3.0, 3.0)]) for _ in range(args.states)
     ]
     path = k.lemniscate()
-    costs = {}
+    costs = []
     rows = []
-    for cs in CONFIGS:
-        ctrl = k.MPFController(path, config=k.MPFCConfig(cold_start=cs))
-        c, stalled, failed = [], 0, 0
+    for label, config in CONFIGS:
+        ctrl = k.MPFController(path, config=config)
+        c, stalled, failed, times = [], 0, 0, []
         for q in states:
             ctrl.reset()
             r = ctrl.step(q)
             failed += not r.success
             stalled += bool(r.success and r.u_pred[:, 0].max() < 1e-3)
             c.append(r.cost if r.success else np.inf)
-        costs[cs] = np.array(c)
-        rows.append((cs, failed, stalled))
-    best = np.min(np.vstack(list(costs.values())), axis=0)
-    print(f"{'cold_start':45s} {'failed':>6s} {'stalled':>7s} {'least cost':>10s}")
-    for cs, failed, stalled in rows:
-        hits = int(np.sum(costs[cs] <= best + 1e-6))
-        print(f"{'+'.join(cs):45s} {failed:6d} {stalled:7d} {hits:7d}/{len(states)}")
+            times.append(r.solve_time)
+        costs.append(np.array(c))
+        rows.append((label, failed, stalled, float(np.median(times))))
+    best = np.min(np.vstack(costs), axis=0)
+    ref = costs[DEFAULT]
+    head = f"{'failed':>6s} {'stalled':>7s} {'least cost':>10s} {'above default':>13s} {'median ms':>9s}"
+    print(f"{'cold_start':62s} {head}")
+    for (label, failed, stalled, t_med), cost in zip(rows, costs, strict=True):
+        hits = int(np.sum(cost <= best + 1e-6))
+        worse = int(np.sum(cost > ref + 1e-6 * (1 + np.abs(ref))))
+        print(f"{label:62s} {failed:6d} {stalled:7d} {hits:7d}/{len(states)} {worse:13d} {1e3 * t_med:9.1f}")
 
 
 if __name__ == "__main__":

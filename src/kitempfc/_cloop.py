@@ -320,6 +320,7 @@ class CompiledLoop:
         self._opts = np.zeros(2)
         self._iopts = np.zeros(4, dtype=np.int64)
         self._out = np.zeros(3)
+        self._last_key: tuple[float, float, int, bool, int, bool] | None = None
         self._args = (
             ctypes.c_void_p(self._handle),
             ctypes.c_void_p(self._opts.ctypes.data),
@@ -345,12 +346,15 @@ class CompiledLoop:
         best_err: float,
     ) -> LoopResult:
         """Run the loop from the iterate in the ``prep`` inputs (written in place)."""
-        self._opts[0] = tol
-        self._opts[1] = stall_kkt
-        self._iopts[0] = max_iter
-        self._iopts[1] = int(stall_check)
-        self._iopts[2] = stall_iter
-        self._iopts[3] = int(line_search)
+        key = (tol, stall_kkt, max_iter, stall_check, stall_iter, line_search)
+        if key != self._last_key:  # the options rarely change: write them only then
+            self._opts[0] = tol
+            self._opts[1] = stall_kkt
+            self._iopts[0] = max_iter
+            self._iopts[1] = int(stall_check)
+            self._iopts[2] = stall_iter
+            self._iopts[3] = int(line_search)
+            self._last_key = key
         self._out[2] = best_err
         code = self._run(*self._args)
         out = self._out

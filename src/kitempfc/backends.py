@@ -18,7 +18,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ._casadi import SUCCESS_STATUSES, make_nlpsol
+from ._casadi import SUCCESS_STATUSES, compile_nlpsol_oracle, make_nlpsol
+from .codegen import COMPILE_MODES, CompileReport
 from .errors import ConfigurationError, SolverError
 from .problem import NU, NX, OCP, default_solver_options
 
@@ -86,7 +87,10 @@ class IpoptBackend:
     """IPOPT through ``casadi.nlpsol`` (the paper's solver).
 
     Options from ``config.solver_options`` are merged over
-    :func:`~kitempfc.problem.default_solver_options`.
+    :func:`~kitempfc.problem.default_solver_options`. With the (default) SX graph the
+    NLP's oracle functions are compiled C (:func:`kitempfc._casadi.compile_nlpsol_oracle`,
+    cached; the kitempfc key ``"compile"``: ``"auto"``/``"always"``/``"never"``, as for the
+    SQP); the iterates are the same as interpreted, the solve ~1.8× faster.
     """
 
     name = "ipopt"
@@ -95,8 +99,19 @@ class IpoptBackend:
         cfg = ocp.config
         opts = default_solver_options("ipopt", cfg.warm_start)
         opts.update(cfg.solver_options or {})
+        compile_mode = opts.pop("compile", "auto")
+        if compile_mode not in COMPILE_MODES:
+            raise ConfigurationError(
+                f"solver_options['compile'] for IPOPT must be one of {COMPILE_MODES}, got {compile_mode!r}"
+            )
         self.ocp = ocp
-        self.solver = make_nlpsol("mpfc", "ipopt", ocp.nlp_dict(), opts)
+        if cfg.graph == "SX":
+            self.solver, self.compile_report = compile_nlpsol_oracle(
+                "mpfc", "ipopt", ocp.nlp_dict(), opts, mode=compile_mode
+            )
+        else:  # an MX graph is the "as written" configuration: left to CasADi's virtual machine
+            self.solver = make_nlpsol("mpfc", "ipopt", ocp.nlp_dict(), opts)
+            self.compile_report = CompileReport("interpreted", reason="MX graph (not compiled)")
         self._use_duals = bool(cfg.warm_start)
 
     def solve(
