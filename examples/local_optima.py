@@ -4,8 +4,8 @@ Run: ``python examples/local_optima.py [--states 60] [--seed 0]``. Prints, for e
 configuration, how many of the random states it solved, how often the virtual point stalled
 (u_tau ~ 0 over the whole horizon), how often it reached the least cost found by any of them,
 how often it found a higher one than the default multi-start, and the median time of the cold
-step. The last row is the multi-start with ``solver_options={"cold_solver": "sqp"}`` (the cold
-guesses finished by the exact-Hessian SQP instead of IPOPT, see ``docs/performance.md``).
+step. The last row is the multi-start with ``solver_options={"cold_solver": "ipopt"}`` (the cold
+guesses finished by IPOPT instead of the exact-Hessian SQP, see ``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ CONFIGS: tuple[tuple[str, k.MPFCConfig], ...] = (
     ("zero-rate", k.MPFCConfig(cold_start=("zero-rate",))),
     ("reference", k.MPFCConfig(cold_start=("reference",))),
     ("+".join(MULTI) + " (default)", k.MPFCConfig(cold_start=MULTI)),
-    ("+".join(MULTI) + ", cold_solver=sqp", k.MPFCConfig(cold_start=MULTI, solver_options={"cold_solver": "sqp"})),
+    ("+".join(MULTI) + ", cold_solver=ipopt", k.MPFCConfig(cold_start=MULTI, solver_options={"cold_solver": "ipopt"})),
 )
 DEFAULT = 3  # index of the default configuration in CONFIGS
 

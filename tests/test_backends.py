@@ -222,13 +222,15 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
 
 
 def test_cold_solver_sqp_finds_the_ipopt_cold_start_minimum_without_ipopt() -> None:
-    """cold_solver="sqp": from the scenarios' initial state, the same least-cost plan, no IPOPT call."""
+    """Default cold_solver="sqp": from the scenarios' initial state the plan of cold_solver="ipopt", no IPOPT."""
     path = k.lemniscate()
-    ref = k.MPFController(path).step(Q0)
-    ctrl = k.MPFController(path, config=k.MPFCConfig(solver_options={"cold_solver": "sqp"}))
+    ctrl_ip = k.MPFController(path, config=k.MPFCConfig(solver_options={"cold_solver": "ipopt"}))
+    ref = ctrl_ip.step(Q0)
+    assert ref.status.startswith("ipopt-fallback")  # the cold guesses handed to IPOPT
+    ctrl = k.MPFController(path)
+    assert ctrl.backend.options.cold_solver == "sqp"
     res = ctrl.step(Q0)
     assert res.success and ctrl.backend.n_fallbacks == 0
-    assert ref.status.startswith("ipopt-fallback")  # the default hands the cold guesses to IPOPT
     assert res.cost == pytest.approx(ref.cost, rel=1e-7)
     assert np.max(np.abs(res.u_pred - ref.u_pred)) <= 1e-4
 
@@ -357,8 +359,8 @@ def test_bench_quick_smoke(tmp_path, capsys: pytest.CaptureFixture[str]) -> None
     assert bench.run(args) == 0
     data = json.loads((tmp_path / "bench.json").read_text())
     rows = {r["config"]: r for r in data["rows"]}
-    assert set(rows) == {"plain", "ipopt", "sqp", "sqp-pyloop", "sqp-coldsqp", "rti"}
-    assert all(rows[c]["success_rate"] == 1.0 for c in ("ipopt", "sqp", "sqp-pyloop", "sqp-coldsqp", "rti"))
+    assert set(rows) == {"plain", "ipopt", "sqp", "sqp-pyloop", "sqp-coldipopt", "rti"}
+    assert all(rows[c]["success_rate"] == 1.0 for c in ("ipopt", "sqp", "sqp-pyloop", "sqp-coldipopt", "rti"))
     assert rows["sqp"]["iterations"] == rows["sqp-pyloop"]["iterations"]  # same iterates, other loop
     assert rows["plain"]["success_rate"] >= 0.9  # IPOPT with default options, cold: an occasional failure
     assert rows["sqp"]["ratio_median"] > 1.0 and rows["rti"]["feedback"]["median"] > 0

@@ -21,7 +21,7 @@ Configurations
 ``ipopt``   the tuned IPOPT baseline: SX graph, primal-dual warm start, MPC options.
 ``sqp``     the default: condensed SQP, compiled, the Gauss–Newton loop in C, KKT tolerance 1e-6.
 ``sqp-pyloop``  the same with the SQP loop in Python (``c_loop=False``): same iterates.
-``sqp-coldsqp`` ``sqp`` with ``cold_solver="sqp"``: the cold first step without IPOPT.
+``sqp-coldipopt`` ``sqp`` with ``cold_solver="ipopt"``: the cold-start guesses finished by IPOPT.
 ``rti``     real-time iteration (one Gauss–Newton SQP iteration per sample).
 
 Timings on a shared machine are noisy: the load average is recorded before
@@ -71,7 +71,7 @@ def _configs(base: MPFCConfig) -> dict[str, MPFCConfig]:
         "ipopt": base.replace(solver="ipopt", solver_options={}),
         "sqp": base.replace(solver="sqp", solver_options={}),
         "sqp-pyloop": base.replace(solver="sqp", solver_options={"c_loop": False}),
-        "sqp-coldsqp": base.replace(solver="sqp", solver_options={"cold_solver": "sqp"}),
+        "sqp-coldipopt": base.replace(solver="sqp", solver_options={"cold_solver": "ipopt"}),
         "rti": base.replace(solver="rti", solver_options={}),
     }
 
@@ -248,7 +248,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="*",
         default=None,
         metavar="NAME",
-        help="subset of: plain ipopt sqp sqp-pyloop sqp-coldsqp rti (default: all)",
+        help="subset of: plain ipopt sqp sqp-pyloop sqp-coldipopt rti (default: all)",
     )
     parser.add_argument(
         "--scenarios", nargs="*", default=None, metavar="SCENARIO", help=f"subset of {', '.join(SCENARIO_NAMES)}"
@@ -297,7 +297,7 @@ def run(args: argparse.Namespace) -> int:
     quick = bool(getattr(args, "quick", False))
     reps = 1 if quick else max(1, int(getattr(args, "reps", 3)))
     scen = list(getattr(args, "scenarios", None) or (("nominal",) if quick else SCENARIO_NAMES))
-    allowed = ("plain", "ipopt", "sqp", "sqp-pyloop", "sqp-coldsqp", "rti")
+    allowed = ("plain", "ipopt", "sqp", "sqp-pyloop", "sqp-coldipopt", "rti")
     names = list(getattr(args, "configs", None) or allowed)
     bad = [n for n in names if n not in allowed]
     if bad:

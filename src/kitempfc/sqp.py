@@ -87,9 +87,8 @@ class SQPOptions:
         Gauss–Newton SQP iterations before the second stage / fallback, >= 1. Default 20
         (with a second stage, a run still above a KKT residual of 1e-3 after 10 hands over early).
     cold_max_iter : int
-        The same for a cold start (no multipliers given), >= 1. Default 15: the
-        full-step SQP has no globalisation, so far from a solution IPOPT is the
-        faster route.
+        The same for a cold start (no multipliers given) with ``cold_solver="ipopt"``,
+        >= 1. Default 15.
     fallback : {"ipopt", "none"}
         What to do when the SQP does not converge.
     compile : {"auto", "always", "never"}
@@ -107,15 +106,16 @@ class SQPOptions:
         Gauss–Newton. Ignored when ``hessian`` is not ``"gauss-newton"`` and for cold starts.
     second_max_iter : int
         Iterations of the second stage, >= 1. Default 25.
-    cold_solver : {"ipopt", "sqp"}
-        How a *cold* start (first step, after ``reset()``; one solve per cold-start guess) is
-        finished when ``cold_max_iter`` Gauss–Newton iterations do not converge. ``"ipopt"``
-        (default): IPOPT from the guess (~20 ms per guess). ``"sqp"``: up to
+    cold_solver : {"sqp", "ipopt"}
+        How a *cold* start (first step, after ``reset()``; one solve per cold-start guess)
+        is finished when Gauss–Newton alone does not converge. ``"sqp"`` (default): up to
         ``COLD_SQP_GN_ITER`` (50) Gauss–Newton iterations, then up to ``COLD_SQP_EXACT_ITER``
-        (40) exact-Hessian iterations from the guess, IPOPT only if both fail: ~4× faster
-        (13 vs 58 ms median for the three guesses), but on 61 random states (seed 0) the
-        multi-start then picks a local minimum of higher cost than with IPOPT in 7 and of
-        lower cost in 1 (``docs/performance.md``). For throughput (many short runs).
+        (40) exact-Hessian iterations from the guess, IPOPT only if both fail.
+        ``"ipopt"``: ``cold_max_iter`` Gauss–Newton iterations, then IPOPT from the guess.
+        Measured with ``python examples/local_optima.py`` (60 random states, seed 0): the
+        multi-start reaches the least cost found by any configuration in 57 (``"sqp"``) and
+        58 (``"ipopt"``) of 60 states, and the cold step takes 13.9 instead of 35.2 ms
+        (median); see ``docs/ocp.md``.
     c_loop : bool
         Run the Gauss–Newton iterations in the compiled C loop (:mod:`kitempfc._cloop`;
         default on, same iterates as the Python loop, ~1.4× faster per solve). Needs the
@@ -132,7 +132,7 @@ class SQPOptions:
     line_search: bool = True
     second_stage: Literal["exact", "none"] = "exact"
     second_max_iter: int = 25
-    cold_solver: Literal["ipopt", "sqp"] = "ipopt"
+    cold_solver: Literal["sqp", "ipopt"] = "sqp"
     c_loop: bool = True
 
     def __post_init__(self) -> None:
