@@ -280,7 +280,9 @@ class SQPBackend:
         opts = self.options
         warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
         self._best_err = math.inf
-        cold_sqp = not warm and opts.cold_solver == "sqp"
+        # cold_solver="sqp" needs the exact-Hessian stage; without it (RTI's re-initialisation, or
+        # second_stage="none") the cold guesses go to IPOPT after cold_max_iter Gauss-Newton iterations
+        cold_sqp = not warm and opts.cold_solver == "sqp" and self._second is not None
         max_iter = opts.max_iter if warm else (self._cold_sqp_iter[0] if cold_sqp else opts.cold_max_iter)
         # with a second stage to go to, a Gauss-Newton run that is still far from converged after
         # _STALL_ITER iterations (KKT residual > _STALL_KKT; the steps Gauss-Newton finishes are at
