@@ -17,6 +17,9 @@ by sequential quadratic programming on its **condensed** QP:
 * All three are evaluated through ``Function.buffer()`` on preallocated numpy
   arrays that are chained (the outputs of one stage *are* the inputs of the
   next), so a Python-level SQP iteration costs a few microseconds of overhead.
+* The Gauss–Newton SQP loop itself is compiled too (:mod:`kitempfc._cloop`,
+  with CasADi's generated DAQP code): one foreign call per solve, the same
+  iterates as the Python loop.
 
 :class:`SQPBackend` (``solver="sqp"``) iterates from the warm start until the
 KKT residual (stationarity, primal feasibility, complementarity, infinity
