@@ -196,6 +196,18 @@ def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.M
     assert "not compiled" in interp.qp.loop_reason
 
 
+def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """If the loop / DAQP part does not build, only the loop falls back to Python."""
+    import kitempfc.sqp as sqp_mod
+
+    monkeypatch.setenv("KITEMPFC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(sqp_mod, "daqp_build_flags", lambda: ("-I/nonexistent", "/nonexistent/libdaqpstat.a"))
+    qp = sqp_mod.CondensedQP(OCP(k.MPFCConfig(), k.lemniscate().family), "gauss-newton")
+    assert qp.loop is None
+    assert "building the C loop failed" in qp.loop_reason
+    assert qp.report.mode == "compiled"
+
+
 def test_compiled_sqp_loops_release_their_memory_slots() -> None:
     """More loops than the generated QP's memory slots (64), created and dropped in turn."""
     import gc

@@ -20,6 +20,7 @@ and the IPOPT fallback stay in Python.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
 from collections.abc import Sequence
@@ -330,9 +331,12 @@ class CompiledLoop:
 
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)
-        if handle:
+        free = getattr(self, "_free", None)
+        if handle and free is not None:
             self._handle = None
-            self._free(ctypes.c_void_p(handle))
+            # at interpreter shutdown ctypes may already be torn down; the OS frees the memory then
+            with contextlib.suppress(Exception):
+                free(ctypes.c_void_p(handle))
 
     def run(
         self,

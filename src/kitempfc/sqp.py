@@ -467,18 +467,31 @@ class CondensedQP:
         # generated DAQP QP it calls, when the CasADi wheel provides DAQP's headers and library.
         daqp_flags = daqp_build_flags() if (hessian == "gauss-newton" and c_loop) else None
         loop_prefix = f"kmpfc_loop_{tag}"
-        extra = ""
-        if daqp_flags is not None:
+        base_name = f"kmpfc_{tag}{'_s' if sensitivities else ''}"
+        loaded: list[ca.Function] | None = None
+        loop_build_error = ""
+        if daqp_flags is not None and compile != "never":
             extra = loop_source(loop_prefix, prep_f.name(), qp_f.name(), expand_f.name(), merit_f.name())
-        funcs, self.report = compile_functions(
-            funcs,
-            f"kmpfc_{tag}{'_s' if sensitivities else ''}{'_l' if daqp_flags is not None else ''}",
-            mode=compile,
-            extra_source=extra,
-            extra_flags=daqp_flags or (),
-            # the generated QP is called by the C loop only; Python keeps the plug-in (same numbers)
-            extra_functions=[qp_f] if daqp_flags is not None else (),
-        )
+            loaded, rep = compile_functions(
+                funcs,
+                base_name + "_l",
+                mode="auto",
+                extra_source=extra,
+                extra_flags=daqp_flags,
+                # the generated QP is called by the C loop only; Python keeps the plug-in (same numbers)
+                extra_functions=[qp_f],
+            )
+            if rep.mode == "interpreted":
+                # no compiler, or the loop / DAQP part did not build (e.g. another CasADi version):
+                # compile the SQP functions alone, so that only the loop falls back to Python
+                loop_build_error = rep.reason
+                loaded = None
+            else:
+                self.report = rep
+        if loaded is None:
+            daqp_flags = None
+            loaded, self.report = compile_functions(funcs, base_name, mode=compile)
+        funcs = loaded
         prep_f, expand_f, merit_f = funcs[:3]
         self._fb_function = funcs[3] if sensitivities else None
         self._mu_function = funcs[4] if sensitivities else None
@@ -563,10 +576,12 @@ class CondensedQP:
         if not loop_compiled:
             if not (hessian == "gauss-newton" and c_loop):
                 self.loop_reason = "not requested (c_loop=False or a Hessian other than Gauss-Newton)"
-            elif daqp_flags is None:
-                self.loop_reason = "DAQP headers/library not found in the CasADi wheel"
-            else:
+            elif self.report.mode == "interpreted":
                 self.loop_reason = f"functions not compiled: {self.report.reason}"
+            elif loop_build_error:
+                self.loop_reason = f"building the C loop failed ({loop_build_error}); SQP functions compiled without it"
+            else:
+                self.loop_reason = "DAQP headers/library not found in the CasADi wheel"
         else:
             qp_bf = self.qp
             self.loop = CompiledLoop(
