@@ -1,0 +1,105 @@
+"""Anatomy of the converged SQP in closed loop: active-set reuse between QPs and tail guesses.
+
+Run: ``PYTHONPATH=src python benchmarks/sqp_anatomy.py [--duration 30]``. Flies the ``nominal``
+scenario with the default SQP and prints
+
+* how often a QP has the same active set (signs of its multipliers) as the QP before it, and
+  the most frequent numbers of active rows / active bounds (the basis of the "cheaper QP" lever
+  in ``docs/performance.md``);
+* the mean / median iterations per warm solve for three guesses of the new last input of the
+  shifted warm start: the default (last input repeated), a feed-forward guess (u_tau at the
+  nominal rate, u_gamma = gamma_ref'(tau) u_tau) and a linear extrapolation of the last two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from kitempfc import model, scenarios
+from kitempfc.controller import MPFController
+from kitempfc.simulate import simulate
+
+
+def _active_sets(duration: float) -> None:
+    sc = scenarios.get_scenario("nominal")
+    ctrl = MPFController(sc.phases[0].path, sc.kite, sc.config.replace(solver_options={"c_loop": False}))
+    qp = ctrl.backend.qp  # type: ignore[attr-defined]
+    la, lx = qp.qp.outputs[2], qp.qp.outputs[3]
+    patterns: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+    solve = qp.qp.eval
+
+    def spy() -> None:
+        solve()
+        patterns.append((tuple(np.sign(la).astype(int)), tuple(np.sign(lx).astype(int))))
+
+    qp.qp.eval = spy
+    simulate(ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, duration=duration)
+    same = sum(a == b for a, b in itertools.pairwise(patterns))
+    print(f"QPs: {len(patterns)}; same active set as the QP before: {same} ({same / (len(patterns) - 1):.1%})")
+    counts = Counter((sum(map(abs, a)), sum(map(abs, b))) for a, b in patterns)
+    print("| active rows | active bounds | QPs |\n|---|---|---|")
+    for (rows, bounds), n in counts.most_common(6):
+        print(f"| {rows} | {bounds} | {n} |")
+
+
+def _tail_variant(name: str) -> Callable[..., Any]:
+    base = MPFController._initial_guess
+
+    def guess(self: MPFController, x0: Any, p: Any, s0: float) -> Any:
+        w, lam_x, lam_g = base(self, x0, p, s0)
+        if lam_x is None or name == "repeat last input (default)":
+            return w, lam_x, lam_g
+        N = self.config.horizon
+        xi, ui = self.ocp.x_index, self.ocp.u_index
+        if name == "feed-forward":
+            x = w[xi[N - 1]]
+            m = self.path.sample(np.array([x[3]])).m[0]
+            s = model.speed(tuple(x[:3]), (10.0, 0.0), self.kite.glide_ratio, self.kite.tether_length, 0.0)
+            u_tau = s / max(math.hypot(m[0], m[1] * math.cos(x[0])), 1e-9)
+            gmax = self.config.u_gamma_max
+            w[ui[N - 1]] = [u_tau, min(max(m[2] * u_tau, -gmax), gmax)]
+        else:  # linear extrapolation
+            w[ui[N - 1]] = 2 * w[ui[N - 2]] - w[ui[N - 3]]
+        fd = self._f_discrete
+        fd.inputs[0][:] = w[xi[N - 1]]
+        fd.inputs[1][:] = w[ui[N - 1]]
+        fd.inputs[2][:] = p
+        fd.eval()
+        w[xi[N]] = fd.outputs[0]
+        return w, lam_x, lam_g
+
+    return guess
+
+
+def _tails(duration: float) -> None:
+    sc = scenarios.get_scenario("nominal")
+    print("\n| new last input of the warm start | iterations mean | median | RMS error [rad] |\n|---|---|---|---|")
+    original = MPFController._initial_guess
+    try:
+        for name in ("repeat last input (default)", "feed-forward", "linear extrapolation"):
+            MPFController._initial_guess = _tail_variant(name)  # type: ignore[method-assign]
+            res = sc.run(duration=duration)
+            it = np.asarray(res.iterations[1:])
+            rms = float(np.sqrt(np.mean(np.sum(res.e**2, axis=1))))
+            print(f"| {name} | {it.mean():.2f} | {np.median(it):.0f} | {rms:.6f} |")
+    finally:
+        MPFController._initial_guess = original  # type: ignore[method-assign]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated time [s]")
+    args = parser.parse_args()
+    _active_sets(args.duration)
+    _tails(args.duration)
+
+
+if __name__ == "__main__":
+    main()
