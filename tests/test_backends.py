@@ -177,18 +177,31 @@ def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], mo
 
 
 def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The C loop (kitempfc._cloop) runs the same algorithm: same closed loop, step for step."""
-    runs = []
-    for use_c in (True, False):
-        ctrl = k.MPFController(k.lemniscate())
-        assert ctrl.backend.qp.loop is not None, ctrl.backend.qp.loop_reason
-        ctrl.backend.use_c_loop = use_c
-        runs.append(simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 3.0)]))
-    a, b = runs
+    """The C loop (kitempfc._cloop) runs the same algorithm: same closed loop, step for step.
+
+    With the hot-started QP (default) the QP solutions equal DAQP's up to rounding; without it
+    the C loop calls CasADi's generated DAQP code, the Python loop the DAQP plug-in, and the runs
+    are identical.
+    """
+    runs = {}
+    for name, opts in {
+        "python": {"c_loop": False},
+        "c": {"qp_hot_start": False},
+        "c-hot": {},
+    }.items():
+        ctrl = k.MPFController(k.lemniscate(), config=k.MPFCConfig(solver_options=opts))
+        assert (ctrl.backend.qp.loop is None) == (name == "python"), ctrl.backend.qp.loop_reason
+        runs[name] = simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 3.0)])
+        if name == "c-hot":
+            attempts, accepted = ctrl.backend.qp.loop.hot_start_stats()
+            assert attempts > 100 and accepted > 0.3 * attempts  # the active set often carries over (3 s transient)
+    a, b, h = runs["python"], runs["c"], runs["c-hot"]
     assert np.array_equal(a.iterations, b.iterations)
     assert a.status == b.status
     assert np.max(np.abs(a.u - b.u)) <= 1e-12
     assert np.max(np.abs(a.q - b.q)) <= 1e-12
+    assert np.mean(h.iterations == a.iterations) >= 0.99
+    assert np.max(np.abs(h.u - a.u)) <= 1e-8
     # without compilation there is no C loop, and the reason says why
     monkeypatch.setenv("KITEMPFC_CC", "none")
     interp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family))
@@ -268,6 +281,7 @@ def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
         ({"second_max_iter": 0}, "second_max_iter must be"),
         ({"cold_solver": "fatrop"}, "cold_solver must be 'ipopt' or 'sqp'"),
         ({"c_loop": "yes"}, "c_loop must be True or False"),
+        ({"qp_hot_start": 1}, "qp_hot_start must be True or False"),
     ],
 )
 def test_sqp_option_errors(options: dict, match: str) -> None:

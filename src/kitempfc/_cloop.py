@@ -62,6 +62,13 @@ typedef struct {
   /* best near-converged iterate */
   casadi_real *best_w, *best_lam_x, *best_lam_g;
   casadi_real *dz, *w_old, *lam_g_old, *lam_x_old;
+  /* hot-started QP (see @X@_eqp) */
+  casadi_int n_u, n_a;
+  int hot;
+  const casadi_real *qh, *qg, *qa, *qlba, *quba, *qlbx, *qubx;
+  casadi_real *qx, *qlam_a, *qlam_x, *qcost;
+  casadi_real *hw;  /* workspace */
+  long long n_hot, n_hot_ok;
 } @X@_loop;
 
 static int @X@_setup_call(@X@_call* c, casadi_int n_in, casadi_int n_out, const casadi_real** in,
@@ -102,7 +109,7 @@ CASADI_SYMBOL_EXPORT void @X@_free(void* handle) {
   @X@_free_call(&L->prep, @P@_release); @X@_free_call(&L->qp, @Q@_release);
   @X@_free_call(&L->ex, @E@_release); @X@_free_call(&L->me, @M@_release);
   @P@_decref(); @Q@_decref(); @E@_decref(); @M@_decref();
-  free(L->dz); free(L->w_old); free(L->lam_g_old); free(L->lam_x_old);
+  free(L->dz); free(L->w_old); free(L->lam_g_old); free(L->lam_x_old); free(L->hw);
   free(L);
 }
 
@@ -142,13 +149,189 @@ CASADI_SYMBOL_EXPORT void* @X@_new(const casadi_real** prep_in, casadi_real** pr
   L->qp_cost = qp_out[idx[5]];
   L->w_new = ex_out[0]; L->lam_g_new = ex_out[1]; L->lam_x_new = ex_out[2]; L->ls = ex_out[3];
   L->w_trial = (casadi_real*) me_in[0]; L->m_f = me_out[0]; L->m_v = me_out[1];
+  L->qh = qp_in[idx[6]]; L->qg = qp_in[idx[7]]; L->qa = qp_in[idx[8]]; L->qlba = qp_in[idx[9]];
+  L->quba = qp_in[idx[10]]; L->qlbx = qp_in[idx[11]]; L->qubx = qp_in[idx[12]];
+  L->qx = qp_out[idx[13]]; L->qcost = qp_out[idx[14]]; L->qlam_a = qp_out[idx[15]]; L->qlam_x = qp_out[idx[16]];
+  L->n_u = (casadi_int) idx[17]; L->n_a = (casadi_int) idx[18]; L->hot = 0;
   L->best_w = best_w; L->best_lam_x = best_lam_x; L->best_lam_g = best_lam_g;
   L->dz = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
   L->w_old = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
   L->lam_x_old = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
   L->lam_g_old = (casadi_real*) calloc(L->n_g > 0 ? L->n_g : 1, sizeof(casadi_real));
-  if (!L->dz || !L->w_old || !L->lam_x_old || !L->lam_g_old) { @X@_free(L); return 0; }
+  {
+    casadi_int n = L->n_u, m = L->n_a;
+    /* HFF, L factor, S, Y (n x m), vectors */
+    L->hw = (casadi_real*) calloc(2 * n * n + 2 * m * m + n * m + 8 * (n + m) + 8, sizeof(casadi_real));
+  }
+  if (!L->dz || !L->w_old || !L->lam_x_old || !L->lam_g_old || !L->hw) { @X@_free(L); return 0; }
   return (void*) L;
+}
+
+/* In-place Cholesky of the leading n x n block of the column-major S (leading dimension ld);
+ * returns 0 if not positive definite. Lower factor in the lower triangle. */
+static int @X@_chol(casadi_real* S, casadi_int n, casadi_int ld) {
+  casadi_int i, j, k;
+  for (j = 0; j < n; ++j) {
+    double d = S[j + j * ld];
+    for (k = 0; k < j; ++k) d -= S[j + k * ld] * S[j + k * ld];
+    if (!(d > 0.0)) return 0;
+    d = sqrt(d);
+    S[j + j * ld] = d;
+    for (i = j + 1; i < n; ++i) {
+      double v = S[i + j * ld];
+      for (k = 0; k < j; ++k) v -= S[i + k * ld] * S[j + k * ld];
+      S[i + j * ld] = v / d;
+    }
+  }
+  return 1;
+}
+
+/* Solve L y = b (forward) and L' y = b (backward) in place, L from @X@_chol. */
+static void @X@_fwd(const casadi_real* Lf, casadi_int n, casadi_int ld, casadi_real* b) {
+  casadi_int i, k;
+  for (i = 0; i < n; ++i) {
+    double v = b[i];
+    for (k = 0; k < i; ++k) v -= Lf[i + k * ld] * b[k];
+    b[i] = v / Lf[i + i * ld];
+  }
+}
+static void @X@_bwd(const casadi_real* Lf, casadi_int n, casadi_int ld, casadi_real* b) {
+  casadi_int i, k;
+  for (i = n - 1; i >= 0; --i) {
+    double v = b[i];
+    for (k = i + 1; k < n; ++k) v -= Lf[k + i * ld] * b[k];
+    b[i] = v / Lf[i + i * ld];
+  }
+}
+
+/* Hot-started QP: solve the QP's KKT system with the working set of the last QP's multipliers
+ * (their signs: + upper bound active, - lower bound active) as equalities, then check the result
+ * for primal feasibility of every other row and bound and the signs of the new multipliers. If
+ * both hold it is the (unique: H is positive definite) solution of the convex QP and is written
+ * to the QP's outputs, exactly what DAQP returns up to rounding; otherwise 0 is returned and the
+ * caller solves the QP with DAQP. */
+static int @X@_eqp(@X@_loop* L) {
+  const casadi_int n = L->n_u, m = L->n_a;
+  const casadi_real *H = L->qh, *g = L->qg, *A = L->qa;
+  casadi_real *x = L->qx, *la = L->qlam_a, *lx = L->qlam_x;
+  casadi_real *w = L->hw;
+  casadi_real *HF = w; w += n * n;            /* H_FF, then its Cholesky factor */
+  casadi_real *Y = w; w += n * m;             /* L^-1 A_WF' */
+  casadi_real *S = w; w += m * m;             /* Y'Y, then its factor */
+  casadi_real *r = w; w += n;                 /* rhs, then z, then x_F */
+  casadi_real *mu = w; w += m;
+  casadi_real *xb = w; w += n;                /* x (bound values on B) */
+  casadi_int *F = (casadi_int*) (void*) w; w += n;   /* free variables */
+  casadi_int *Wr = (casadi_int*) (void*) w; w += m;  /* working rows */
+  signed char sx[64], sa[64];
+  casadi_int nF = 0, nW = 0, i, j, k, a, b;
+  if (n > 64 || m > 64) return 0;
+  for (j = 0; j < n; ++j) {
+    sx[j] = lx[j] > 0.0 ? 1 : (lx[j] < 0.0 ? -1 : 0);
+    if (sx[j] > 0) { if (!isfinite(L->qubx[j])) return 0; xb[j] = L->qubx[j]; }
+    else if (sx[j] < 0) { if (!isfinite(L->qlbx[j])) return 0; xb[j] = L->qlbx[j]; }
+    else { xb[j] = 0.0; F[nF++] = j; }
+  }
+  for (i = 0; i < m; ++i) {
+    sa[i] = la[i] > 0.0 ? 1 : (la[i] < 0.0 ? -1 : 0);
+    if (sa[i] > 0 && !isfinite(L->quba[i])) return 0;
+    if (sa[i] < 0 && !isfinite(L->qlba[i])) return 0;
+    if (sa[i]) Wr[nW++] = i;
+  }
+  if (nW > nF) return 0;
+  /* H_FF and r = -(g_F + H_FB x_B) */
+  for (b = 0; b < nF; ++b) {
+    casadi_int jb = F[b];
+    for (a = 0; a < nF; ++a) HF[a + b * nF] = H[F[a] + jb * n];
+  }
+  for (a = 0; a < nF; ++a) {
+    casadi_int ja = F[a];
+    double v = g[ja];
+    for (j = 0; j < n; ++j) if (sx[j]) v += H[ja + j * n] * xb[j];
+    r[a] = -v;
+  }
+  if (!@X@_chol(HF, nF, nF)) return 0;
+  @X@_fwd(HF, nF, nF, r);  /* z */
+  for (k = 0; k < nW; ++k) {
+    casadi_int row = Wr[k];
+    casadi_real* y = Y + k * nF;
+    for (a = 0; a < nF; ++a) y[a] = A[row + F[a] * m];
+    @X@_fwd(HF, nF, nF, y);
+  }
+  for (k = 0; k < nW; ++k) {
+    casadi_int row = Wr[k];
+    double c = sa[row] > 0 ? L->quba[row] : L->qlba[row];
+    for (j = 0; j < n; ++j) if (sx[j]) c -= A[row + j * m] * xb[j];
+    double v = -c;
+    for (a = 0; a < nF; ++a) v += Y[a + k * nF] * r[a];
+    mu[k] = v;
+    for (b = 0; b <= k; ++b) {
+      double s2 = 0.0;
+      for (a = 0; a < nF; ++a) s2 += Y[a + k * nF] * Y[a + b * nF];
+      S[k + b * nW] = s2;
+      S[b + k * nW] = s2;
+    }
+  }
+  if (nW > 0) {
+    if (!@X@_chol(S, nW, nW)) return 0;
+    @X@_fwd(S, nW, nW, mu);
+    @X@_bwd(S, nW, nW, mu);
+    for (a = 0; a < nF; ++a) {
+      double v = r[a];
+      for (k = 0; k < nW; ++k) v -= Y[a + k * nF] * mu[k];
+      r[a] = v;
+    }
+  }
+  @X@_bwd(HF, nF, nF, r);  /* x_F */
+  for (a = 0; a < nF; ++a) xb[F[a]] = r[a];
+  /* dual signs of the working rows */
+  for (k = 0; k < nW; ++k) {
+    casadi_int row = Wr[k];
+    if (L->qlba[row] == L->quba[row]) continue;
+    if ((sa[row] > 0 && mu[k] < 0.0) || (sa[row] < 0 && mu[k] > 0.0)) return 0;
+  }
+  /* primal feasibility of the other rows and of the free variables (DAQP's tolerance, on rows
+   * normalised by their norm) */
+  for (i = 0; i < m; ++i) {
+    if (sa[i]) continue;
+    double v = 0.0, nrm = 0.0;
+    for (j = 0; j < n; ++j) { v += A[i + j * m] * xb[j]; nrm += A[i + j * m] * A[i + j * m]; }
+    double tol = 1e-10 * (nrm > 1.0 ? sqrt(nrm) : 1.0);
+    if (v > L->quba[i] + tol || v < L->qlba[i] - tol) return 0;
+  }
+  for (a = 0; a < nF; ++a) {
+    casadi_int ja = F[a];
+    if (xb[ja] > L->qubx[ja] + 1e-10 || xb[ja] < L->qlbx[ja] - 1e-10) return 0;
+  }
+  /* multipliers of the fixed variables: -(H x + g + A_W' mu) on B, with the right signs */
+  for (j = 0; j < n; ++j) {
+    double v = 0.0;
+    if (sx[j]) {
+      v = g[j];
+      for (i = 0; i < n; ++i) v += H[j + i * n] * xb[i];
+      for (k = 0; k < nW; ++k) v += A[Wr[k] + j * m] * mu[k];
+      v = -v;
+      if (L->qlbx[j] != L->qubx[j] && ((sx[j] > 0 && v < 0.0) || (sx[j] < 0 && v > 0.0))) return 0;
+    }
+    lx[j] = v;
+  }
+  /* accepted: write x, lam_a, cost */
+  double cost = 0.0;
+  for (j = 0; j < n; ++j) {
+    double hx = 0.0;
+    for (i = 0; i < n; ++i) hx += H[j + i * n] * xb[i];
+    cost += xb[j] * (0.5 * hx + g[j]);
+    x[j] = xb[j];
+  }
+  for (i = 0; i < m; ++i) la[i] = 0.0;
+  for (k = 0; k < nW; ++k) la[Wr[k]] = mu[k];
+  L->qcost[0] = cost;
+  return 1;
+}
+
+CASADI_SYMBOL_EXPORT void @X@_set_hot(void* handle, int on) { ((@X@_loop*) handle)->hot = on; }
+CASADI_SYMBOL_EXPORT void @X@_hot_stats(void* handle, long long* out) {
+  out[0] = ((@X@_loop*) handle)->n_hot; out[1] = ((@X@_loop*) handle)->n_hot_ok;
 }
 
 /* One Gauss-Newton SQP run from the iterate in the prep inputs; the same algorithm, operation for
@@ -179,7 +362,13 @@ CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long lo
     if (stall_check && it == stall_iter && err > stall_kkt) {
       out[0] = (double) it; out[1] = err; out[2] = best_err; return 2;
     }
-    @X@_eval(&L->qp, @Q@);
+    if (L->hot) {
+      ++L->n_hot;
+      if (@X@_eqp(L)) ++L->n_hot_ok;
+      else @X@_eval(&L->qp, @Q@);
+    } else {
+      @X@_eval(&L->qp, @Q@);
+    }
     if (!isfinite(L->qp_cost[0])) { out[0] = (double) it; out[1] = err; out[2] = best_err; return 3; }
     @X@_eval(&L->ex, @E@);
     if (!line_search) {
@@ -295,6 +484,12 @@ class CompiledLoop:
         self._free.argtypes = [_P]
         self._run.restype = ctypes.c_int
         self._run.argtypes = [_P, _P, _P, _P]
+        self._set_hot = getattr(self._lib, f"{prefix}_set_hot")
+        self._set_hot.restype = None
+        self._set_hot.argtypes = [_P, ctypes.c_int]
+        self._hot_stats = getattr(self._lib, f"{prefix}_hot_stats")
+        self._hot_stats.restype = None
+        self._hot_stats.argtypes = [_P, _P]
         self._keep: list[object] = [buffers, best]
         ptrs = []
         for key in ("prep", "qp", "expand", "merit"):
@@ -328,6 +523,16 @@ class CompiledLoop:
             ctypes.c_void_p(self._iopts.ctypes.data),
             ctypes.c_void_p(self._out.ctypes.data),
         )
+
+    def set_hot_start(self, on: bool) -> None:
+        """Try the hot-started QP (working set of the previous QP) before DAQP in every iteration."""
+        self._set_hot(ctypes.c_void_p(self._handle), int(bool(on)))
+
+    def hot_start_stats(self) -> tuple[int, int]:
+        """``(attempts, accepted)`` of the hot-started QP since the loop was built."""
+        out = np.zeros(2, dtype=np.int64)
+        self._hot_stats(ctypes.c_void_p(self._handle), out.ctypes.data)
+        return int(out[0]), int(out[1])
 
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)

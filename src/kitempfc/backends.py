@@ -222,6 +222,8 @@ class SQPBackend:
         #: Run the Gauss-Newton iterations in the compiled loop when it is available
         #: (``CondensedQP.loop``); ``False`` runs the Python loop (same iterates, slower).
         self.use_c_loop = self.options.c_loop
+        if self.qp.loop is not None:
+            self.qp.loop.set_hot_start(self.options.qp_hot_start)
 
     @property
     def compile_report(self) -> Any:

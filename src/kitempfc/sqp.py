@@ -125,6 +125,10 @@ class SQPOptions:
         Run the Gauss–Newton iterations in the compiled C loop (:mod:`kitempfc._cloop`;
         default on, same iterates as the Python loop, ~1.4× faster per solve). Needs the
         functions compiled; otherwise the Python loop runs.
+    qp_hot_start : bool
+        In the C loop, first solve each QP with the working set of the previous QP as
+        equalities and accept the result if it is primal and dual feasible (then it is the
+        QP's solution); DAQP otherwise (default on). Same solutions as DAQP up to rounding.
     """
 
     hessian: Hessian = "gauss-newton"
@@ -139,6 +143,7 @@ class SQPOptions:
     second_max_iter: int = 25
     cold_solver: Literal["sqp", "ipopt"] = "sqp"
     c_loop: bool = True
+    qp_hot_start: bool = True
 
     def __post_init__(self) -> None:
         if self.hessian not in HESSIANS:
@@ -151,8 +156,9 @@ class SQPOptions:
                 raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
         if self.second_stage not in ("exact", "none"):
             raise ConfigurationError(f"second_stage must be 'exact' or 'none', got {self.second_stage!r}")
-        if not isinstance(self.c_loop, bool):
-            raise ConfigurationError(f"c_loop must be True or False, got {self.c_loop!r}")
+        for name in ("c_loop", "qp_hot_start"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigurationError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.cold_solver not in ("ipopt", "sqp"):
             raise ConfigurationError(f"cold_solver must be 'ipopt' or 'sqp', got {self.cold_solver!r}")
         if self.fallback not in ("ipopt", "none"):
@@ -594,7 +600,18 @@ class CondensedQP:
                     "merit": (self.merit.inputs, self.merit.outputs),
                 },
                 (self.best_w, self.best_lam_x, self.best_lam_g),
-                (n_w, n_g, self.o["kkt"], self.o["f"], self.o["viol"], qp_f.index_out("cost")),
+                (
+                    n_w,
+                    n_g,
+                    self.o["kkt"],
+                    self.o["f"],
+                    self.o["viol"],
+                    qp_f.index_out("cost"),
+                    *(qp_f.index_in(nm) for nm in ("h", "g", "a", "lba", "uba", "lbx", "ubx")),
+                    *(qp_f.index_out(nm) for nm in ("x", "cost", "lam_a", "lam_x")),
+                    n_u,
+                    n_A,
+                ),
             )
             if not self.loop.ok:
                 self.loop_reason = self.loop.reason
