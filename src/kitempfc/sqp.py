@@ -483,7 +483,9 @@ class CondensedQP:
                 base_name + "_l",
                 mode="auto",
                 extra_source=extra,
-                extra_flags=daqp_flags,
+                # -O2 for this shared object only: prep runs 8 times per solve and is 16 % faster
+                # (16.7 -> 14.1 us); the build takes ~9 instead of ~5 s, once per configuration
+                extra_flags=(*daqp_flags, "-O2"),
                 # the generated QP is called by the C loop only; Python keeps the plug-in (same numbers)
                 extra_functions=[qp_f],
             )
