@@ -483,8 +483,8 @@ class CondensedQP:
                 base_name + "_l",
                 mode="auto",
                 extra_source=extra,
-                # -O2 for this shared object only: prep runs 8 times per solve and is 16 % faster
-                # (16.7 -> 14.1 us); the build takes ~9 instead of ~5 s, once per configuration
+                # -O2 for this shared object only: prep runs 8 times per solve and is ~14 % faster;
+                # the build takes about twice as long (~9 s), once per configuration
                 extra_flags=(*daqp_flags, "-O2"),
                 # the generated QP is called by the C loop only; Python keeps the plug-in (same numbers)
                 extra_functions=[qp_f],
