@@ -517,6 +517,7 @@ class CompiledLoop:
         self._iopts = np.zeros(4, dtype=np.int64)
         self._out = np.zeros(3)
         self._last_key: tuple[float, float, int, bool, int, bool] | None = None
+        self._hot = False
         self._args = (
             ctypes.c_void_p(self._handle),
             ctypes.c_void_p(self._opts.ctypes.data),
@@ -526,7 +527,8 @@ class CompiledLoop:
 
     def set_hot_start(self, on: bool) -> None:
         """Try the hot-started QP (working set of the previous QP) before DAQP in every iteration."""
-        self._set_hot(ctypes.c_void_p(self._handle), int(bool(on)))
+        self._hot = bool(on)
+        self._set_hot(ctypes.c_void_p(self._handle), int(self._hot))
 
     def hot_start_stats(self) -> tuple[int, int]:
         """``(attempts, accepted)`` of the hot-started QP since the loop was built."""
@@ -553,8 +555,14 @@ class CompiledLoop:
         stall_kkt: float,
         line_search: bool,
         best_err: float,
+        hot_start: bool | None = None,
     ) -> LoopResult:
-        """Run the loop from the iterate in the ``prep`` inputs (written in place)."""
+        """Run the loop from the iterate in the ``prep`` inputs (written in place).
+
+        ``hot_start`` switches the hot-started QP for this and later runs (``None``: unchanged).
+        """
+        if hot_start is not None and hot_start != self._hot:
+            self.set_hot_start(hot_start)
         key = (tol, stall_kkt, max_iter, stall_check, stall_iter, line_search)
         if key != self._last_key:  # the options rarely change: write them only then
             self._opts[0] = tol

@@ -222,8 +222,6 @@ class SQPBackend:
         #: Run the Gauss-Newton iterations in the compiled loop when it is available
         #: (``CondensedQP.loop``); ``False`` runs the Python loop (same iterates, slower).
         self.use_c_loop = self.options.c_loop
-        if self.qp.loop is not None:
-            self.qp.loop.set_hot_start(self.options.qp_hot_start)
 
     @property
     def compile_report(self) -> Any:
@@ -296,17 +294,20 @@ class SQPBackend:
         if state == "converged":
             return self._converged(self.qp, it, "Solve_Succeeded")
         second = self._second
-        if second is not None and (warm or cold_sqp):
+        if second is not None and cold_sqp:
+            # cold start: the exact Hessian continues from where Gauss-Newton got (from the guess
+            # itself if that fails): 3x faster than restarting from the guess, and on 61 states as
+            # often at the least cost found (see docs/performance.md)
+            w_gn = self.qp.w.copy()
+            for start in (w_gn, w0) if np.isfinite(w_gn).all() else (w0,):
+                state2, it2 = self._iterate(second, start, p, None, None, self._cold_sqp_iter[1])
+                it += it2
+                if state2 == "converged":
+                    return self._converged(second, it, "exact-hessian:Solve_Succeeded")
+        elif second is not None and warm:
             # Gauss-Newton stalled (neglected curvature of (6d)): the exact Hessian from the same guess
-            self.n_second_stage += warm
-            state2, it2 = self._iterate(
-                second,
-                w0,
-                p,
-                lam_x0 if warm else None,
-                lam_g0 if warm else None,
-                opts.second_max_iter if warm else self._cold_sqp_iter[1],
-            )
+            self.n_second_stage += 1
+            state2, it2 = self._iterate(second, w0, p, lam_x0, lam_g0, opts.second_max_iter)
             it += it2
             if state2 == "converged":
                 return self._converged(second, it, "exact-hessian:Solve_Succeeded")
@@ -369,6 +370,9 @@ class SQPBackend:
                 stall_kkt=_STALL_KKT,
                 line_search=line_search,
                 best_err=self._best_err,
+                # a cold start has no previous working set worth trying; without the hot start its
+                # result does not depend on what the loop solved before (DAQP has no state)
+                hot_start=self.options.qp_hot_start and lam_x0 is not None,
             )
             self.last_kkt = r.kkt
             if r.best_err < self._best_err:

@@ -113,14 +113,14 @@ class SQPOptions:
         How a *cold* start (first step, after ``reset()``; one solve per cold-start guess)
         is finished when Gauss–Newton alone does not converge. ``"sqp"`` (default): up to
         ``COLD_SQP_GN_ITER`` (50) Gauss–Newton iterations, then up to ``COLD_SQP_EXACT_ITER``
-        (40) exact-Hessian iterations from the guess, IPOPT only if both fail.
-        ``"ipopt"``: ``cold_max_iter`` Gauss–Newton iterations, then IPOPT from the guess
-        (also what ``"sqp"`` does without an exact-Hessian stage: ``second_stage="none"``,
-        or the RTI back end's re-initialisation).
-        Measured with ``python examples/local_optima.py`` (60 random states, seed 0): the
-        multi-start reaches the least cost found by any configuration in 57 (``"sqp"``) and
-        58 (``"ipopt"``) of 60 states, and the cold step takes 13.9 instead of 35.2 ms
-        (median); see ``docs/ocp.md``.
+        (40) exact-Hessian iterations from the last Gauss–Newton iterate (from the guess if
+        that fails), IPOPT only if all fail. ``"ipopt"``: ``cold_max_iter`` Gauss–Newton
+        iterations, then IPOPT from the guess (also what ``"sqp"`` does without an
+        exact-Hessian stage: ``second_stage="none"``, or the RTI back end's
+        re-initialisation). Measured with ``python examples/local_optima.py`` (60 random
+        states, seed 0): the multi-start reaches the least cost found in 56 of 60 states with
+        either, IPOPT's is higher than ``"sqp"``'s in 3, and the cold step takes 8.8 instead
+        of 35.0 ms (median); see ``docs/ocp.md``.
     c_loop : bool
         Run the Gauss–Newton iterations in the compiled C loop (:mod:`kitempfc._cloop`;
         default on, same iterates as the Python loop, ~1.4× faster per solve). Needs the
