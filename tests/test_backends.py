@@ -209,6 +209,18 @@ def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.M
     assert "not compiled" in interp.qp.loop_reason
 
 
+def test_a_rerun_with_the_same_controller_repeats_the_closed_loop_exactly() -> None:
+    """No solver state leaks from one run into the next (hot-started QP, convexification weight)."""
+    ctrl = k.MPFController(k.lemniscate())
+    phases = [Phase("out", k.lemniscate(math.pi / 6), 3.0), Phase("in", k.lemniscate(math.pi / 4), 3.0)]
+    a = simulate(ctrl, Q0, phases)
+    b = simulate(ctrl, Q0, phases)  # simulate() resets the controller; the back end keeps its buffers
+    assert a.status == b.status
+    assert np.array_equal(a.iterations, b.iterations)
+    assert np.array_equal(a.u, b.u)
+    assert any(st.startswith("exact-hessian") for st in a.status[1:])  # the path switch used the exact stage
+
+
 def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     """If the loop / DAQP part does not build, only the loop falls back to Python."""
     import kitempfc.sqp as sqp_mod

@@ -358,6 +358,8 @@ class SQPBackend:
             qp.lam_x[:] = 0.0
             qp.lam_g[:] = 0.0
         exact = qp.hessian != "gauss-newton"  # may be indefinite: convexify
+        if exact:
+            qp.reset_convexify()  # each solve starts from the same state: no dependence on earlier solves
         line_search = self.options.line_search
         loop = qp.loop
         if loop is not None and self.use_c_loop:

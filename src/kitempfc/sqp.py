@@ -624,6 +624,10 @@ class CondensedQP:
         """How the SQP functions were obtained (compiled, cached or interpreted)."""
         return self.report
 
+    def reset_convexify(self) -> None:
+        """Forget the augmented-Lagrangian weight remembered between iterations (call per solve)."""
+        self._rho_k = 0
+
     def convexify(self) -> bool:
         """Make the condensed Hessian positive definite in place; return whether it was changed.
 
