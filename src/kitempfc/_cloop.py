@@ -53,8 +53,6 @@ typedef struct {
   casadi_real *w, *lam_g, *lam_x;
   /* prep outputs */
   const casadi_real *kkt, *f, *viol;
-  /* QP output */
-  const casadi_real *qp_cost;
   /* expand outputs */
   const casadi_real *w_new, *lam_g_new, *lam_x_new, *ls;
   /* merit input / outputs */
@@ -119,7 +117,8 @@ CASADI_SYMBOL_EXPORT void* @X@_new(const casadi_real** prep_in, casadi_real** pr
                                    const casadi_real** me_in, casadi_real** me_out,
                                    casadi_real* best_w, casadi_real* best_lam_x, casadi_real* best_lam_g,
                                    const long long* idx) {
-  /* idx: n_w, n_g, o_kkt, o_f, o_viol, qp_cost */
+  /* idx: n_w, n_g, o_kkt, o_f, o_viol; QP inputs h, g, a, lba, uba, lbx, ubx; QP outputs x, cost,
+   * lam_a, lam_x; n_u, n_a */
   @X@_loop* L = (@X@_loop*) calloc(1, sizeof(@X@_loop));
   if (!L) return 0;
   static int pinned = 0;
@@ -146,13 +145,12 @@ CASADI_SYMBOL_EXPORT void* @X@_new(const casadi_real** prep_in, casadi_real** pr
   L->kkt = prep_out[idx[2]];
   L->f = prep_out[idx[3]];
   L->viol = prep_out[idx[4]];
-  L->qp_cost = qp_out[idx[5]];
   L->w_new = ex_out[0]; L->lam_g_new = ex_out[1]; L->lam_x_new = ex_out[2]; L->ls = ex_out[3];
   L->w_trial = (casadi_real*) me_in[0]; L->m_f = me_out[0]; L->m_v = me_out[1];
-  L->qh = qp_in[idx[6]]; L->qg = qp_in[idx[7]]; L->qa = qp_in[idx[8]]; L->qlba = qp_in[idx[9]];
-  L->quba = qp_in[idx[10]]; L->qlbx = qp_in[idx[11]]; L->qubx = qp_in[idx[12]];
-  L->qx = qp_out[idx[13]]; L->qcost = qp_out[idx[14]]; L->qlam_a = qp_out[idx[15]]; L->qlam_x = qp_out[idx[16]];
-  L->n_u = (casadi_int) idx[17]; L->n_a = (casadi_int) idx[18]; L->hot = 0;
+  L->qh = qp_in[idx[5]]; L->qg = qp_in[idx[6]]; L->qa = qp_in[idx[7]]; L->qlba = qp_in[idx[8]];
+  L->quba = qp_in[idx[9]]; L->qlbx = qp_in[idx[10]]; L->qubx = qp_in[idx[11]];
+  L->qx = qp_out[idx[12]]; L->qcost = qp_out[idx[13]]; L->qlam_a = qp_out[idx[14]]; L->qlam_x = qp_out[idx[15]];
+  L->n_u = (casadi_int) idx[16]; L->n_a = (casadi_int) idx[17]; L->hot = 0;
   L->best_w = best_w; L->best_lam_x = best_lam_x; L->best_lam_g = best_lam_g;
   L->dz = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
   L->w_old = (casadi_real*) calloc(L->n_w, sizeof(casadi_real));
@@ -369,7 +367,7 @@ CASADI_SYMBOL_EXPORT int @X@_run(void* handle, const double* opts, const long lo
     } else {
       @X@_eval(&L->qp, @Q@);
     }
-    if (!isfinite(L->qp_cost[0])) { out[0] = (double) it; out[1] = err; out[2] = best_err; return 3; }
+    if (!isfinite(L->qcost[0])) { out[0] = (double) it; out[1] = err; out[2] = best_err; return 3; }
     @X@_eval(&L->ex, @E@);
     if (!line_search) {
       memcpy(L->w, L->w_new, n_w * sizeof(casadi_real));

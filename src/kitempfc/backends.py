@@ -218,10 +218,6 @@ class SQPBackend:
         self._u_idx = ocp.u_index.reshape(-1)
         self._u_lb = ocp.lbw[self._u_idx]
         self._u_ub = ocp.ubw[self._u_idx]
-        self._u_tmp = np.zeros(self._u_idx.size)
-        #: Run the Gauss-Newton iterations in the compiled loop when it is available
-        #: (``CondensedQP.loop``); ``False`` runs the Python loop (same iterates, slower).
-        self.use_c_loop = self.options.c_loop
 
     @property
     def compile_report(self) -> Any:
@@ -362,7 +358,7 @@ class SQPBackend:
             qp.reset_convexify()  # each solve starts from the same state: no dependence on earlier solves
         line_search = self.options.line_search
         loop = qp.loop
-        if loop is not None and self.use_c_loop:
+        if loop is not None and self.options.c_loop:  # c_loop=False: the loop of a shared (RTI) QP stays unused
             # the same algorithm, compiled (kitempfc._cloop): one foreign call per solve
             r = loop.run(
                 tol=self.options.tol,
@@ -377,7 +373,8 @@ class SQPBackend:
                 hot_start=self.options.qp_hot_start and lam_x0 is not None,
             )
             self.last_kkt = r.kkt
-            if r.best_err < self._best_err:
+            # the best near-converged iterate only serves the fallback of an unconverged solve
+            if r.state != "converged" and r.best_err < self._best_err:
                 self._best_err = r.best_err
                 np.copyto(self._best_w, qp.best_w)
                 np.copyto(self._best_lam_x, qp.best_lam_x)
@@ -550,7 +547,6 @@ class RTIBackend:
         self._u_all = ocp.u_index.reshape(-1)
         self._u_lb = ocp.lbw[self._u_all]
         self._u_ub = ocp.ubw[self._u_all]
-        self._u_tmp = np.zeros(self._u_all.size)
         self._u0 = ocp.u_index[0]
         self.feedback_time = math.nan
         self.preparation_time = math.nan

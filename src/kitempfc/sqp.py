@@ -608,7 +608,6 @@ class CondensedQP:
                     self.o["kkt"],
                     self.o["f"],
                     self.o["viol"],
-                    qp_f.index_out("cost"),
                     *(qp_f.index_in(nm) for nm in ("h", "g", "a", "lba", "uba", "lbx", "ubx")),
                     *(qp_f.index_out(nm) for nm in ("x", "cost", "lam_a", "lam_x")),
                     n_u,
