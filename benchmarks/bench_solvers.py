@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from kitempfc import bench
+from kitempfc.experiments import bench
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse the arguments of :func:`kitempfc.bench.add_arguments` and run the benchmark."""
+    """Parse the arguments of :func:`kitempfc.experiments.bench.add_arguments` and run the benchmark."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     bench.add_arguments(parser)
     return bench.run(parser.parse_args(argv))

@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from kitempfc import model, scenarios
-from kitempfc.controller import MPFController
-from kitempfc.simulate import simulate
+from kitempfc.control.mpfc import MPFController
+from kitempfc.sim import scenarios
+from kitempfc.sim.simulate import simulate
+from kitempfc.system import model
 
 
 def _active_sets(duration: float) -> None:

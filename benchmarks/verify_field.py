@@ -1,12 +1,12 @@
 """Verify the closed-form solution of problem (11) against a general NLP solver.
 
-At random points ``(q, tau)`` the closed form (:func:`kitempfc.field.convergence_field`)
+At random points ``(q, tau)`` the closed form (:func:`kitempfc.control.field.convergence_field`)
 is compared with
 
 * IPOPT (CasADi) solving (11) directly from several starting points on the
-  ellipse ``w^T H w = s^2`` (:func:`kitempfc.field.reference_solution`);
+  ellipse ``w^T H w = s^2`` (:func:`kitempfc.control.field.reference_solution`);
 * a brute-force scan of the feasible part of the ellipse
-  (:func:`kitempfc.field.ellipse_scan`), an upper bound of the minimum that
+  (:func:`kitempfc.control.field.ellipse_scan`), an upper bound of the minimum that
   does not depend on any solver.
 
 Checks (tolerances relative to ``max(1, |.|)``):
@@ -44,9 +44,9 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from kitempfc.field import convergence_field, ellipse_scan, field_problem, reference_solution
-from kitempfc.model import KiteParameters, speed
-from kitempfc.paths import Path, lemniscate, path_error
+from kitempfc.control.field import convergence_field, ellipse_scan, field_problem, reference_solution
+from kitempfc.system.model import KiteParameters, speed
+from kitempfc.system.paths import Path, lemniscate, path_error
 
 Q_DEFAULT = (1000.0, 1000.0, 3.0)
 QF_DEFAULT = (500.0, 500.0, 150.0)

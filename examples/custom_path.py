@@ -8,8 +8,8 @@ from __future__ import annotations
 import casadi as ca
 
 import kitempfc as k
-from kitempfc import plotting
-from kitempfc.metrics import compute_metrics
+from kitempfc.analysis import plotting
+from kitempfc.analysis.metrics import compute_metrics
 
 family = k.PathFamily(
     theta=lambda tau, p: p["h"] + p["a"] * ca.sin(2 * tau) + p["tilt"] * ca.cos(tau),

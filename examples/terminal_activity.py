@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kitempfc.scenarios import run_scenario
+from kitempfc.sim.scenarios import run_scenario
 
 
 def main() -> None:

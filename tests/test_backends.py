@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import kitempfc as k
-from kitempfc.backends import BACKENDS, IpoptBackend, RTIBackend, SQPBackend, make_backend
-from kitempfc.codegen import BufferedFunction, compile_functions
+from kitempfc._build.codegen import BufferedFunction, compile_functions
 from kitempfc.errors import ConfigurationError
-from kitempfc.problem import OCP
-from kitempfc.simulate import Phase, simulate
+from kitempfc.ocp import OCP
+from kitempfc.sim.simulate import Phase, simulate
+from kitempfc.solvers import BACKENDS, IpoptBackend, RTIBackend, SQPBackend, make_backend
 
 Q0 = (0.8, 0.0, 1.5)
 
@@ -143,8 +143,8 @@ def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tupl
 
 def test_fast_state_validation_matches_check_state() -> None:
     """The controller's scalar validation of the measured state accepts and rejects as check_state."""
-    from kitempfc.controller import _measured_state
-    from kitempfc.model import check_state, wrap_angle
+    from kitempfc.control.mpfc import _measured_state
+    from kitempfc.system.model import check_state, wrap_angle
 
     good = [(0.6, 0.2, 0.3), [0.0, -1.5, 40.0], np.array([0.6, 0.2, -7.0]), np.array([[0.6], [0.2], [0.3]])]
     for q in good:
@@ -177,7 +177,7 @@ def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], mo
 
 
 def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The C loop (kitempfc._cloop) runs the same algorithm: same closed loop, step for step.
+    """The C loop (kitempfc.solvers.sqp.cloop) runs the same algorithm: same closed loop, step for step.
 
     With the hot-started QP (default) the QP solutions equal DAQP's up to rounding; without it
     the C loop calls CasADi's generated DAQP code, the Python loop the DAQP plug-in, and the runs
@@ -223,7 +223,7 @@ def test_a_rerun_with_the_same_controller_repeats_the_closed_loop_exactly() -> N
 
 def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     """If the loop / DAQP part does not build, only the loop falls back to Python."""
-    import kitempfc.sqp as sqp_mod
+    import kitempfc.solvers.sqp.condensing as sqp_mod
 
     monkeypatch.setenv("KITEMPFC_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(sqp_mod, "daqp_build_flags", lambda: ("-I/nonexistent", "/nonexistent/libdaqpstat.a"))
@@ -237,7 +237,7 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
     """More loops than the generated QP's memory slots (64), created and dropped in turn."""
     import gc
 
-    from kitempfc._cloop import CompiledLoop
+    from kitempfc.solvers.sqp.cloop import CompiledLoop
 
     qp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family)).qp
     loop = qp.loop
@@ -389,7 +389,7 @@ def test_bench_quick_smoke(tmp_path, capsys: pytest.CaptureFixture[str]) -> None
     import argparse
     import json
 
-    from kitempfc import bench
+    from kitempfc.experiments import bench
 
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)

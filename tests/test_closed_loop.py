@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import kitempfc as k
-from kitempfc.metrics import compute_metrics, geometric_distance, position_error, time_to_converge
-from kitempfc.scenarios import INITIAL_STATE, SCENARIOS, get_scenario, run_scenario
+from kitempfc.analysis.metrics import compute_metrics, geometric_distance, position_error, time_to_converge
+from kitempfc.sim.scenarios import INITIAL_STATE, SCENARIOS, get_scenario, run_scenario
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import kitempfc as k
-from kitempfc.model import speed
-from kitempfc.simulate import Plant
+from kitempfc.system.model import speed
+from kitempfc.system.plants import Plant
 
 
 @pytest.fixture(scope="module")

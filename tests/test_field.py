@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 import kitempfc as k
-from kitempfc.errors import ConfigurationError, StateError
-from kitempfc.field import (
+from kitempfc.control.field import (
     convergence_field,
     field_problem,
     metric,
@@ -21,10 +20,11 @@ from kitempfc.field import (
     reference_solution,
     solve_field_problem,
 )
-from kitempfc.field_controller import FieldController
-from kitempfc.model import dynamics, speed
-from kitempfc.paths import path_error
-from kitempfc.simulate import Phase, simulate
+from kitempfc.control.field_controller import FieldController
+from kitempfc.errors import ConfigurationError, StateError
+from kitempfc.sim.simulate import Phase, simulate
+from kitempfc.system.model import dynamics, speed
+from kitempfc.system.paths import path_error
 
 Q = (1000.0, 1000.0, 3.0)
 QF = (500.0, 500.0, 150.0)
@@ -251,7 +251,7 @@ def test_field_controller_as_mpc_fallback(path):
 
 # ------------------------------------------------------------ Proposition 6
 def test_proposition6_pointwise_and_along_a_run():
-    from kitempfc.study import proposition6_run
+    from kitempfc.experiments.study import proposition6_run
 
     run = proposition6_run(duration=0.4, heading_gain=40.0)
     assert np.all(run.exists)
@@ -269,7 +269,7 @@ def test_proposition6_pointwise_and_along_a_run():
 
 def test_proposition6_paper_law_loses_heading_consistency():
     """u_gamma = e3 v alone does not keep gamma = angle(v): the rate bound fails after a while."""
-    from kitempfc.study import proposition6_run
+    from kitempfc.experiments.study import proposition6_run
 
     run = proposition6_run(duration=0.4, heading_gain=0.0)
     assert run.rate[0] <= run.bound[0] + 1e-9 * abs(run.bound[0])

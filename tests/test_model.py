@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import kitempfc as k
-from kitempfc.model import check_state, dynamics, speed, wind_components, wrap_angle
+from kitempfc.system.model import check_state, dynamics, speed, wind_components, wrap_angle
 
 thetas = st.floats(0.0, 1.5)
 phis = st.floats(-1.5, 1.5)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import kitempfc as k
-from kitempfc.paths import Path, PathFamily, path_error
+from kitempfc.system.paths import Path, PathFamily, path_error
 
 
 def test_lemniscate_matches_eq13():

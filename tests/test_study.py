@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from kitempfc.errors import ConfigurationError
-from kitempfc.study import (
+from kitempfc.experiments.study import (
     add_arguments,
     convergence_time,
     existence_map,

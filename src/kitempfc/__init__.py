@@ -1,16 +1,18 @@
 """kitempfc: model predictive path-following control of kites for airborne wind energy."""
 
-from .controller import MPFController, StepResult
+from .analysis.metrics import RunMetrics, compute_metrics
+from .control.field import FieldResult, convergence_field
+from .control.field_controller import FieldController
+from .control.mpfc import MPFController
+from .control.types import StepResult
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
-from .field import FieldResult, convergence_field
-from .field_controller import FieldController
-from .metrics import RunMetrics, compute_metrics
-from .model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
-from .paths import Path, PathFamily, circle, lemniscate, path_error
-from .problem import OCP, MPFCConfig
-from .scenarios import Scenario, get_scenario, run_scenario, scenario_names
-from .simulate import Phase, Plant, SimulationResult, simulate
-from .wind import ConstantWind, GustyWind
+from .ocp import OCP, MPFCConfig
+from .sim.scenarios import Scenario, get_scenario, run_scenario, scenario_names
+from .sim.simulate import Phase, SimulationResult, simulate
+from .system.model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
+from .system.paths import Path, PathFamily, circle, lemniscate, path_error
+from .system.plants import Plant
+from .system.wind import ConstantWind, GustyWind
 
 __version__ = "0.1.0"
 
@@ -28,10 +30,10 @@ __all__ = [
     "Path",
     "PathAssumptionError",
     "PathFamily",
-    "RunMetrics",
-    "Scenario",
     "Phase",
     "Plant",
+    "RunMetrics",
+    "Scenario",
     "SimulationResult",
     "SolverError",
     "StateError",

@@ -11,7 +11,7 @@ from pathlib import Path as FsPath
 from tqdm import tqdm
 
 from .errors import KiteMPFCError
-from .scenarios import SCENARIOS, get_scenario, scenario_names
+from .sim.scenarios import SCENARIOS, get_scenario, scenario_names
 
 __all__ = ["build_parser", "main"]
 
@@ -41,8 +41,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .metrics import compute_metrics
-    from .report import write_summary
+    from .analysis.metrics import compute_metrics
+    from .analysis.report import write_summary
 
     sc = get_scenario(args.scenario)
     duration = args.duration if args.duration is not None else sc.duration
@@ -55,7 +55,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     m = compute_metrics(res)
     write_summary([m], out)
     if not args.no_plots:
-        from . import plotting
+        from .analysis import plotting
 
         plotting.save(plotting.plot_flight(res), out / f"{sc.name}_flight.png")
         plotting.save(plotting.plot_states(res), out / f"{sc.name}_states.png")
@@ -65,7 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from .report import reproduce
+    from .analysis.report import reproduce
 
     out = FsPath(args.out)
     reproduce(out, names=args.scenarios or None, progress_factory=_progress(not args.no_progress))

@@ -1,8 +1,8 @@
 """Solver benchmark: configurations side by side, in one process (``kitempfc bench``).
 
 Every configuration flies the same scenarios (``nominal``, ``sampled-speed``,
-``pumping-cycle``, see :mod:`kitempfc.scenarios`) in closed loop with the
-independent plant of :func:`~kitempfc.simulate.simulate`. Per configuration and
+``pumping-cycle``, see :mod:`kitempfc.sim.scenarios`) in closed loop with the
+independent plant of :func:`~kitempfc.sim.simulate.simulate`. Per configuration and
 scenario the table reports the per-step solve time (mean / median / p99 / max
 over every step of every repetition except the cold first step of each run,
 which is reported separately), the
@@ -44,13 +44,14 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from .backends import BackendResult, RTIBackend, SQPBackend
-from .codegen import BufferedFunction, compile_functions
-from .controller import MPFController
-from .errors import ConfigurationError
-from .problem import MPFCConfig
-from .scenarios import get_scenario
-from .simulate import Plant, simulate
+from .._build.codegen import BufferedFunction, compile_functions
+from ..control.mpfc import MPFController
+from ..errors import ConfigurationError
+from ..ocp import MPFCConfig
+from ..sim.scenarios import get_scenario
+from ..sim.simulate import simulate
+from ..solvers import BackendResult, RTIBackend, SQPBackend
+from ..system.plants import Plant
 
 __all__ = ["add_arguments", "run"]
 

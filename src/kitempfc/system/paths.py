@@ -34,8 +34,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
-from . import _validate as v
-from .errors import ConfigurationError, PathAssumptionError
+from .. import _validate as v
+from ..errors import ConfigurationError, PathAssumptionError
 from .model import PHI_MAX, THETA_MAX, KiteParameters, speed, wrap_angle
 
 __all__ = [

@@ -43,10 +43,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _validate as val
-from .errors import ConfigurationError, StateError
-from .model import KiteParameters, speed
-from .paths import Path, path_error
+from .. import _validate as val
+from ..errors import ConfigurationError, StateError
+from ..system.model import KiteParameters, speed
+from ..system.paths import Path, path_error
 
 __all__ = [
     "CASES",
@@ -643,7 +643,7 @@ def convergence_field(
     Examples
     --------
     >>> import kitempfc as k
-    >>> from kitempfc.field import convergence_field
+    >>> from kitempfc.control.field import convergence_field
     >>> r = convergence_field([0.55, 0.7, 1.5], 0.3, k.lemniscate())
     >>> r.exists, r.case
     (True, 'lambda=0')

@@ -4,11 +4,11 @@ r"""Study: what do the terminal constraints (6d), (6e) buy? (issue 3)
 states ``(theta, phi, gamma)`` around the lemniscate, the nominal closed loop
 of
 
-* ``terminal``: :class:`~kitempfc.controller.MPFController` with
+* ``terminal``: :class:`~kitempfc.control.mpfc.MPFController` with
   ``MPFCConfig()`` (terminal penalty and constraints (6d), (6e));
 * ``penalty-only``: ``MPFCConfig(terminal_decrease=False, terminal_progress=False)``;
 * ``vector-field``: the explicit field controller
-  :class:`~kitempfc.field_controller.FieldController` (baseline),
+  :class:`~kitempfc.control.field_controller.FieldController` (baseline),
 
 and records, per run: the convergence time (first time after which the
 position error ``||(e_theta, e_phi)||`` stays below ``--threshold`` = 0.01
@@ -43,13 +43,14 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from .errors import ConfigurationError, KiteMPFCError
-from .field import convergence_field
-from .field_controller import FieldController
-from .model import KiteParameters, dynamics, wrap_angle
-from .paths import Path, lemniscate, path_error
-from .problem import MPFCConfig
-from .simulate import Phase, Plant, simulate
+from ..control.field import convergence_field
+from ..control.field_controller import FieldController
+from ..errors import ConfigurationError, KiteMPFCError
+from ..ocp import MPFCConfig
+from ..sim.simulate import Phase, simulate
+from ..system.model import KiteParameters, dynamics, wrap_angle
+from ..system.paths import Path, lemniscate, path_error
+from ..system.plants import Plant
 
 __all__ = [
     "CONTROLLERS",
@@ -122,7 +123,7 @@ _WORKER: dict[str, Any] = {}
 def _controller(name: str, horizon: int = 10, solver: str = "ipopt") -> Any:
     key = f"{name}/N={horizon}/{solver}"
     if key not in _WORKER:
-        from .controller import MPFController
+        from ..control.mpfc import MPFController
 
         path = lemniscate()
         base = MPFCConfig(horizon=horizon, solver=solver)
@@ -800,7 +801,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry point (``python -m kitempfc.study``)."""
+    """Stand-alone entry point (``python -m kitempfc.experiments.study``)."""
     ap = argparse.ArgumentParser(prog="kitempfc study", description=__doc__.split("\n")[0])
     add_arguments(ap)
     return run(ap.parse_args(argv))

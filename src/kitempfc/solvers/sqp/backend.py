@@ -1,159 +1,32 @@
-"""NLP solver back ends for the MPFC problem.
-
-A back end takes a transcribed :class:`~kitempfc.problem.OCP` once and then
-solves it many times for new parameters. The controller only sees the
-:class:`Backend` protocol, so solvers (IPOPT, SQP variants, real-time
-iterations) can be added in one place: register a factory in
-:data:`BACKENDS` under the name used in :attr:`MPFCConfig.solver`.
-"""
+"""The converged SQP back end: Gauss–Newton iterations, line search, exact-Hessian stage, IPOPT fallback."""
 
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ._casadi import SUCCESS_STATUSES, compile_nlpsol_oracle, make_nlpsol
-from .codegen import COMPILE_MODES, CompileReport
-from .errors import ConfigurationError, SolverError
-from .problem import NU, NX, OCP, default_solver_options
+from ...errors import SolverError
+from ...ocp import OCP
+from ..base import BackendResult
+from ..ipopt import IpoptBackend
+from .condensing import COLD_SQP_EXACT_ITER, COLD_SQP_GN_ITER, CondensedQP
+from .options import SQPOptions
+
+__all__ = ["SQPBackend"]
 
 _STALL_ITER = 10  # Gauss-Newton iterations after which a far-from-converged run is handed over
 _STALL_KKT = 1e-3
-
-__all__ = [
-    "BACKENDS",
-    "Backend",
-    "BackendResult",
-    "IpoptBackend",
-    "RTIBackend",
-    "SQPBackend",
-    "auto_backend",
-    "make_backend",
-]
-
-
-@dataclass(frozen=True)
-class BackendResult:
-    """Raw result of one NLP solve.
-
-    Attributes
-    ----------
-    w : ndarray
-        Primal iterate (stage-wise, see :class:`~kitempfc.problem.OCP`).
-    lam_x, lam_g : ndarray
-        Multipliers of the variable bounds and of the constraints.
-    cost : float
-        Objective value.
-    success : bool
-        Converged (status in the back end's success set and a finite iterate).
-    status : str
-        Back-end status string.
-    iterations : int
-        Iterations used.
-    """
-
-    w: NDArray[np.float64]
-    lam_x: NDArray[np.float64]
-    lam_g: NDArray[np.float64]
-    cost: float
-    success: bool
-    status: str
-    iterations: int
-
-
-class Backend(Protocol):
-    """What the controller needs from a solver back end."""
-
-    name: str
-
-    def solve(
-        self,
-        w0: NDArray[np.float64],
-        p: NDArray[np.float64],
-        lam_x0: NDArray[np.float64] | None,
-        lam_g0: NDArray[np.float64] | None,
-    ) -> BackendResult:
-        """Solve the NLP from the initial guess ``w0`` for parameters ``p``."""
-        ...
-
-
-class IpoptBackend:
-    """IPOPT through ``casadi.nlpsol`` (the paper's solver).
-
-    Options from ``config.solver_options`` are merged over
-    :func:`~kitempfc.problem.default_solver_options`. With the (default) SX graph the
-    NLP's oracle functions are compiled C (:func:`kitempfc._casadi.compile_nlpsol_oracle`,
-    cached; the kitempfc key ``"compile"``: ``"auto"``/``"always"``/``"never"``, as for the
-    SQP); the iterates are the same as interpreted, the solve ~1.8× faster.
-    """
-
-    name = "ipopt"
-
-    def __init__(self, ocp: OCP) -> None:
-        cfg = ocp.config
-        opts = default_solver_options("ipopt", cfg.warm_start)
-        opts.update(cfg.solver_options or {})
-        compile_mode = opts.pop("compile", "auto")
-        if compile_mode not in COMPILE_MODES:
-            raise ConfigurationError(
-                f"solver_options['compile'] for IPOPT must be one of {COMPILE_MODES}, got {compile_mode!r}"
-            )
-        self.ocp = ocp
-        if cfg.graph == "SX":
-            self.solver, self.compile_report = compile_nlpsol_oracle(
-                "mpfc", "ipopt", ocp.nlp_dict(), opts, mode=compile_mode
-            )
-        else:  # an MX graph is the "as written" configuration: left to CasADi's virtual machine
-            self.solver = make_nlpsol("mpfc", "ipopt", ocp.nlp_dict(), opts)
-            self.compile_report = CompileReport("interpreted", reason="MX graph (not compiled)")
-        self._use_duals = bool(cfg.warm_start)
-
-    def solve(
-        self,
-        w0: NDArray[np.float64],
-        p: NDArray[np.float64],
-        lam_x0: NDArray[np.float64] | None,
-        lam_g0: NDArray[np.float64] | None,
-    ) -> BackendResult:
-        ocp = self.ocp
-        args: dict[str, Any] = {
-            "x0": w0,
-            "p": p,
-            "lbx": ocp.lbw,
-            "ubx": ocp.ubw,
-            "lbg": ocp.lbg,
-            "ubg": ocp.ubg,
-        }
-        if self._use_duals and lam_x0 is not None and lam_g0 is not None:
-            args["lam_x0"] = lam_x0
-            args["lam_g0"] = lam_g0
-        sol = self.solver(**args)
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        w = np.asarray(sol["x"], dtype=float).reshape(-1)
-        finite = bool(np.all(np.isfinite(w)))
-        return BackendResult(
-            w=w,
-            lam_x=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
-            lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
-            cost=float(sol["f"]) if finite else math.nan,
-            success=bool(stats.get("success", False)) and status in SUCCESS_STATUSES and finite,
-            status=status,
-            iterations=int(stats.get("iter_count", -1)),
-        )
 
 
 class SQPBackend:
     """Full-step SQP on the condensed QP, compiled, converged to a KKT tolerance (``solver="sqp"``).
 
-    See :mod:`kitempfc.sqp`. Options (``MPFCConfig.solver_options``) are the
-    fields of :class:`~kitempfc.sqp.SQPOptions`. When the SQP does not reach
+    See :mod:`kitempfc.solvers.sqp.condensing`. Options (``MPFCConfig.solver_options``) are the
+    fields of :class:`~kitempfc.solvers.sqp.condensing.SQPOptions`. When the SQP does not reach
     ``tol`` within ``max_iter`` iterations (or a QP fails) from a warm start,
     the SQP is restarted from the same guess with the exact Hessian
     (``second_stage="exact"``, status ``"exact-hessian:Solve_Succeeded"``);
@@ -180,7 +53,6 @@ class SQPBackend:
     name = "sqp"
 
     def __init__(self, ocp: OCP, *, condensed: Any = None, second_stage: bool = True) -> None:
-        from .sqp import COLD_SQP_EXACT_ITER, COLD_SQP_GN_ITER, CondensedQP, SQPOptions
 
         self.ocp = ocp
         self.options = SQPOptions.from_mapping(ocp.config.solver_options, self.name)
@@ -221,7 +93,7 @@ class SQPBackend:
 
     @property
     def compile_report(self) -> Any:
-        """:class:`~kitempfc.codegen.CompileReport` of the SQP functions."""
+        """:class:`~kitempfc._build.codegen.CompileReport` of the SQP functions."""
         return self.qp.report
 
     def _fallback(
@@ -359,7 +231,7 @@ class SQPBackend:
         line_search = self.options.line_search
         loop = qp.loop
         if loop is not None and self.options.c_loop:  # c_loop=False: the loop of a shared (RTI) QP stays unused
-            # the same algorithm, compiled (kitempfc._cloop): one foreign call per solve
+            # the same algorithm, compiled (kitempfc.solvers.sqp.cloop): one foreign call per solve
             r = loop.run(
                 tol=self.options.tol,
                 max_iter=max_iter,
@@ -474,215 +346,3 @@ class SQPBackend:
         qp.lam_x += qp.lam_x_old
         qp.prep.eval()
         return alpha
-
-
-class RTIBackend:
-    """Real-time iteration: one Gauss–Newton SQP iteration per sample (``solver="rti"``).
-
-    Each :meth:`solve` is split into
-
-    * **feedback**: the QP prepared at the previous sample is corrected for the
-      new parameters ``p`` (measured state, wind, tether length, reel rate,
-      sampled speed, path) through its precomputed first-order sensitivity
-      ``d(QP data)/dp`` and solved; only ``u_0`` is needed to actuate;
-    * **preparation** (for the next sample, after the feedback): the full
-      primal step is expanded, shifted by one stage, and the next QP is
-      linearised and condensed around it with the current parameters and the
-      predicted next state.
-
-    The result is *not* a converged NLP solution (``status="rti"``). On a cold
-    start (no multipliers given, i.e. no previous plan) and when the path
-    parameters change (:meth:`MPFController.set_path`, a jump rather than a
-    small perturbation) the converged Gauss–Newton SQP is run instead
-    (``status="rti-reinit:..."`` after a switch), so the iteration restarts
-    from a KKT point; such a step counts entirely as feedback time. Times of the
-    last call: :attr:`feedback_time`, :attr:`preparation_time` [s].
-    """
-
-    name = "rti"
-
-    def __init__(self, ocp: OCP) -> None:
-        from .sqp import CondensedQP, SQPOptions
-
-        self.ocp = ocp
-        opts = dict(ocp.config.solver_options or {})
-        self.options = SQPOptions.from_mapping(opts, self.name)
-        if self.options.hessian != "gauss-newton":
-            raise ConfigurationError(f"solver 'rti' supports hessian='gauss-newton' only, got {self.options.hessian!r}")
-        self.qp = CondensedQP(
-            ocp,
-            "gauss-newton",
-            regularization=self.options.regularization,
-            sensitivities=True,
-            compile=self.options.compile,
-        )
-        # converged GN-SQP on the same compiled functions, for cold starts and path switches. Without
-        # the exact-Hessian second stage: after the path switches of the pumping cycle it converged to
-        # another local minimum than IPOPT, and RTI tracked the new path worse from there (RMS error of
-        # the run +35 %, docs/performance.md); these steps are rare and not real-time iterations.
-        self._init = SQPBackend(ocp, condensed=self.qp, second_stage=False)
-        q, o = self.qp, self.qp.o
-        po = q.prep.outputs
-        n_p = ocp.layout.size
-        self._w_u0 = np.zeros(NU)
-        if self.qp.fb is None:  # pragma: no cover - built with sensitivities=True
-            raise SolverError("RTI needs the feedback function of the condensed QP")
-        self._fb = self.qp.fb
-        if self.qp.m_update is None:  # pragma: no cover - built with sensitivities=True
-            raise SolverError("RTI needs the m-update function of the condensed QP")
-        self._mu = self.qp.m_update
-        self._m = po[o["m"]]
-        self._p_prep = np.zeros(n_p)
-        self._prepared = False
-        self._path_slice = ocp.layout.path
-        N = ocp.config.horizon
-        stride = NX + NU
-        # shift of the stage-wise w by one stage: (x_k, u_k) <- (x_{k+1}, u_{k+1}); x_{N-1} <- x_N,
-        # u_{N-1} kept, x_N repeated (its defect is corrected by the next QP)
-        shift = np.arange(stride * N + NX)
-        shift[: stride * (N - 1)] += stride
-        shift[stride * (N - 1) : stride * (N - 1) + NX] = np.arange(stride * N, stride * N + NX)
-        self._shift_w = shift
-        self._x0_slice = ocp.layout.x0
-        self._u_all = ocp.u_index.reshape(-1)
-        self._u_lb = ocp.lbw[self._u_all]
-        self._u_ub = ocp.ubw[self._u_all]
-        self._u0 = ocp.u_index[0]
-        self.feedback_time = math.nan
-        self.preparation_time = math.nan
-
-    @property
-    def compile_report(self) -> Any:
-        """:class:`~kitempfc.codegen.CompileReport` of the RTI functions."""
-        return self.qp.report
-
-    def prepare(self, w: NDArray[np.float64], p: NDArray[np.float64]) -> None:
-        """Linearise and condense at ``(w, p)`` (preparation phase)."""
-        q = self.qp
-        q.w[:] = w
-        q.p[:] = p
-        q.prep.eval()
-        fb_in = self._fb.inputs
-        fb_in[1][:] = p
-        fb_in[2][:] = q.gvec
-        fb_in[3][:] = q.lbA
-        fb_in[4][:] = q.ubA
-        self._mu.inputs[2][:] = self._m  # m0
-        self._p_prep[:] = p
-        self._w_u0[:] = w[self._u0]
-        self._prepared = True
-
-    def ready(self, p: NDArray[np.float64]) -> bool:
-        """Whether :meth:`solve` with multipliers given runs a real-time iteration for ``p``.
-
-        True when a QP is prepared and the path parameters are those it was prepared
-        with; the guess passed to :meth:`solve` is then not used (the iterate is the
-        prepared, shifted one), so a caller need not build it.
-        """
-        path = self._path_slice
-        return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
-
-    def feedback(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase).
-
-        Two compiled calls: the first-order update of the QP vectors (written in place into
-        the QP's inputs) and the QP itself.
-        """
-        fb = self._fb
-        fb.inputs[0][:] = p
-        fb.eval()
-        self.qp.qp.eval()
-        return self._w_u0 + self.qp.qp_x[:NU]
-
-    def solve(
-        self,
-        w0: NDArray[np.float64],
-        p: NDArray[np.float64],
-        lam_x0: NDArray[np.float64] | None,
-        lam_g0: NDArray[np.float64] | None,
-    ) -> BackendResult:
-        q = self.qp
-        path = self._path_slice
-        cold = lam_x0 is None or lam_g0 is None or not self._prepared
-        if cold or p[path].tobytes() != self._p_prep[path].tobytes():
-            # cold start, or a path switch (a jump, not a small perturbation): converge first
-            t0 = time.perf_counter()
-            res = self._init.solve(w0, p, lam_x0, lam_g0)
-            t1 = time.perf_counter()
-            self._prepare_next(res.w, p)
-            self.feedback_time = t1 - t0  # the input is known only after the converged solve
-            self.preparation_time = time.perf_counter() - t1
-            if not cold:
-                res = replace(res, status=f"rti-reinit:{res.status}")
-            return res
-        t0 = time.perf_counter()
-        self._fb.inputs[0][:] = p  # feedback phase, as in :meth:`feedback` (u_0 is read from w below)
-        self._fb.eval()
-        q.qp.eval()
-        t1 = time.perf_counter()
-        ok = math.isfinite(q.qp_cost[0])
-        # expansion of the full step (m corrected for p as well), then the next preparation
-        self._mu.eval()
-        q.expand.eval()
-        w = q.w_new.copy()
-        w[self._x0_slice] = p[self._x0_slice]
-        # the QP meets the input bounds to its tolerance (~1e-9); make them exact
-        u = w[self._u_all]
-        np.maximum(u, self._u_lb, out=u)  # np.clip, without its Python-level overhead
-        np.minimum(u, self._u_ub, out=u)
-        w[self._u_all] = u
-        res = BackendResult(
-            w=w,
-            lam_x=q.lam_x_new.copy(),
-            lam_g=q.lam_g_new.copy(),
-            cost=math.nan,
-            success=ok,
-            status="rti" if ok else "rti-qp-failed",
-            iterations=1,
-        )
-        if ok:
-            self._prepare_next(w, p)
-        else:
-            self._prepared = False
-        t2 = time.perf_counter()
-        self.feedback_time = t1 - t0
-        self.preparation_time = t2 - t1
-        return res
-
-    def _prepare_next(self, w: NDArray[np.float64], p: NDArray[np.float64]) -> None:
-        ws = w[self._shift_w]
-        x0 = self._x0_slice
-        p_next = p.copy()
-        p_next[x0] = ws[0:NX]  # predicted state at the next sample
-        self.prepare(ws, p_next)
-
-
-def auto_backend(ocp: OCP) -> Backend:
-    """The default back end (``solver="auto"``).
-
-    :class:`SQPBackend` (converged, fast), unless ``solver_options`` contains
-    IPOPT options (``"ipopt.*"`` keys), which select :class:`IpoptBackend`.
-    """
-    opts = ocp.config.solver_options or {}
-    if any(str(k).startswith("ipopt.") for k in opts):
-        return IpoptBackend(ocp)
-    return SQPBackend(ocp)
-
-
-#: Registry: solver name -> factory ``(ocp) -> Backend``.
-BACKENDS: dict[str, Callable[[OCP], Backend]] = {
-    "auto": auto_backend,
-    "ipopt": IpoptBackend,
-    "sqp": SQPBackend,
-    "rti": RTIBackend,
-}
-
-
-def make_backend(ocp: OCP) -> Backend:
-    """Create the back end named by ``ocp.config.solver``."""
-    name = ocp.config.solver
-    try:
-        factory = BACKENDS[name]
-    except KeyError:
-        raise ConfigurationError(f"unknown solver {name!r}; available: {', '.join(sorted(BACKENDS))}") from None
-    return factory(ocp)

@@ -1,6 +1,6 @@
 """Receding-horizon MPFC controller (paper §3 and §5).
 
-:class:`MPFController` owns one transcribed :class:`~kitempfc.problem.OCP` and
+:class:`MPFController` owns one transcribed :class:`~kitempfc.ocp.transcription.OCP` and
 one NLP solver, built once. Each call of :meth:`MPFController.step` sets the
 NLP parameters from the measurement, warm starts from the shifted previous
 solution, solves, and returns a :class:`StepResult`.
@@ -37,26 +37,27 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _validate as v
-from .backends import BackendResult, RTIBackend, make_backend
-from .codegen import BufferedFunction
-from .errors import ConfigurationError, StateError
-from .model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
-from .paths import Path
-from .problem import NU, NX, OCP, MPFCConfig
+from .. import _validate as v
+from .._build.codegen import BufferedFunction
+from ..errors import ConfigurationError, StateError
+from ..ocp import NU, NX, OCP, MPFCConfig
+from ..solvers import BackendResult, RTIBackend, make_backend
+from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
+from ..system.paths import Path
+from .types import FallbackPolicy, StepResult
 
-__all__ = ["FallbackPolicy", "MPFController", "StepResult"]
+__all__ = ["MPFController"]
 
 _TWO_PI = 2.0 * math.pi
 
 
 def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
-    """Validated ``(theta, phi, gamma)`` as floats; the rules and errors of :func:`~kitempfc.model.check_state`.
+    """Validated ``(theta, phi, gamma)`` as floats; the rules and errors of :func:`~kitempfc.system.model.check_state`.
 
     Three floats (a list, tuple or 1-D array) inside Q are checked with scalar
     comparisons; anything else goes through ``check_state``, which raises the
@@ -75,72 +76,6 @@ def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
     return float(qv[0]), float(qv[1]), float(qv[2])
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """Outcome of one MPFC step.
-
-    Attributes
-    ----------
-    u : ndarray, shape (2,)
-        Applied input ``(u_tau [1/s], u_gamma [rad/s])``; always finite and in bounds.
-    tau : float
-        Virtual-point parameter at the start of the step.
-    error : ndarray, shape (3,)
-        Path error ``e = q - q_ref(tau)`` at the start of the step (heading wrapped).
-    x_pred : ndarray, shape (N+1, 4)
-        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate.
-    u_pred : ndarray, shape (N, 2)
-        Predicted inputs of the returned NLP iterate.
-    success : bool
-        Whether the solver reported convergence.
-    status : str
-        Solver return status (e.g. ``"Solve_Succeeded"``).
-    iterations : int
-        Solver iterations.
-    solve_time : float
-        Wall time of the solver call [s].
-    cost : float
-        Objective value of the returned iterate.
-    terminal_6d : float
-        Value of the left-hand side of (6d) (``<= 0`` when satisfied).
-    terminal_6e : float
-        Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied).
-    fallback : str
-        ``""`` if the NLP solution was applied, else the fallback used.
-    """
-
-    u: NDArray[np.float64]
-    tau: float
-    error: NDArray[np.float64]
-    x_pred: NDArray[np.float64]
-    u_pred: NDArray[np.float64]
-    success: bool
-    status: str
-    iterations: int
-    solve_time: float
-    cost: float
-    terminal_6d: float
-    terminal_6e: float
-    fallback: str = ""
-
-
-class FallbackPolicy(Protocol):
-    """An explicit control law used when the NLP fails (e.g. the vector field of §4)."""
-
-    def __call__(
-        self,
-        q: NDArray[np.float64],
-        tau: float,
-        *,
-        path: Path,
-        wind: NDArray[np.float64],
-        tether_length: float,
-        reel_rate: float,
-    ) -> ArrayLike:
-        """Return ``(u_tau, u_gamma)`` for the measured state and virtual point."""
-        ...
-
-
 @dataclass
 class _Plan:
     X: NDArray[np.float64]
@@ -157,7 +92,7 @@ class MPFController:
     Parameters
     ----------
     path : Path
-        Reference path; any path of the same :class:`~kitempfc.paths.PathFamily`
+        Reference path; any path of the same :class:`~kitempfc.system.paths.PathFamily`
         can be set later with :meth:`set_path` without rebuilding.
     kite : KiteParameters, optional
         Kite used by the prediction model (glide ratio, default tether length).
@@ -202,7 +137,7 @@ class MPFController:
         self.ocp = OCP(self.config, path.family)
         self.backend = make_backend(self.ocp)
         # Buffered evaluation of the small OCP functions used every step (a plain CasADi call
-        # from Python costs 20-50 us of argument conversion; see kitempfc.codegen).
+        # from Python costs 20-50 us of argument conversion; see kitempfc._build.codegen).
         self._f_terminal = BufferedFunction(self.ocp.f_terminal)
         self._f_error = BufferedFunction(self.ocp.f_error)
         self._f_discrete = BufferedFunction(self.ocp.f_discrete)

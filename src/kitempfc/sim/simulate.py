@@ -13,118 +13,20 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
-import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _validate as v
-from .codegen import BufferedFunction, compile_functions
-from .controller import StepResult
-from .errors import ConfigurationError, StateError
-from .model import KiteParameters, check_state, dynamics, speed
-from .paths import Path, path_error
-from .wind import ConstantWind, WindModel
+from .. import _validate as v
+from ..control.types import ClosedLoopController, StepResult
+from ..errors import ConfigurationError, StateError
+from ..system.model import check_state, speed
+from ..system.paths import Path, path_error
+from ..system.plants import Plant
+from ..system.wind import ConstantWind, WindModel
 
-__all__ = ["Phase", "Plant", "SimulationResult", "simulate"]
-
-
-class _HasDt(Protocol):
-    @property
-    def dt(self) -> float: ...
-
-
-class ClosedLoopController(Protocol):
-    """What :func:`simulate` needs from a controller.
-
-    :class:`~kitempfc.controller.MPFController` and
-    :class:`~kitempfc.field_controller.FieldController` implement it.
-    """
-
-    @property
-    def config(self) -> _HasDt:
-        """Options with the sampling time ``dt`` [s]."""
-        ...
-
-    @property
-    def kite(self) -> KiteParameters:
-        """Kite parameters (glide ratio, tether length, turn-rate limit)."""
-        ...
-
-    def reset(self, tau: float | None = None) -> None:
-        """Forget internal state before a run."""
-        ...
-
-    def set_path(self, path: Path) -> None:
-        """Switch the reference path (same family)."""
-        ...
-
-    def step(
-        self,
-        q: ArrayLike,
-        *,
-        wind: ArrayLike = ...,
-        tether_length: float | None = ...,
-        reel_rate: float = ...,
-    ) -> StepResult:
-        """Input for the measured state."""
-        ...
-
-
-class Plant:
-    """Kite plant: state ``(theta, phi, gamma)`` and tether length ``L``.
-
-    Parameters
-    ----------
-    kite : KiteParameters
-    substeps : int
-        RK4 sub-steps per call of :meth:`step` (>= 1). Default 20.
-    """
-
-    def __init__(self, kite: KiteParameters | None = None, substeps: int = 20) -> None:
-        self.kite = kite if kite is not None else KiteParameters()
-        self.substeps = v.positive_int("plant substeps", substeps)
-        x = ca.SX.sym("x", 4)  # theta, phi, gamma, L
-        u = ca.SX.sym("u_gamma")
-        wind = ca.SX.sym("wind", 2)
-        z = ca.SX.sym("z")
-        dt = ca.SX.sym("dt")
-        E = self.kite.glide_ratio
-
-        def rhs(xx: Any) -> Any:
-            s = speed(xx[0:3], wind, E, xx[3], z)
-            return ca.vertcat(dynamics(xx[0:3], u, s), z)
-
-        h = dt / self.substeps
-        xk = x
-        for _ in range(self.substeps):
-            k1 = rhs(xk)
-            k2 = rhs(xk + h / 2 * k1)
-            k3 = rhs(xk + h / 2 * k2)
-            k4 = rhs(xk + h * k3)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self._step = ca.Function("plant_step", [x, u, wind, z, dt], [xk])
-        # Compiled (cached, see kitempfc.codegen; interpreted without a C compiler) and called
-        # through a buffer: a plain CasADi call from Python costs 20-50 us per sample.
-        (fast,), _ = compile_functions([self._step], "kmpfc_plant", mode="auto")
-        self._fast = BufferedFunction(fast)
-
-    def step(
-        self, q: ArrayLike, u_gamma: float, *, wind: ArrayLike, tether_length: float, reel_rate: float, dt: float
-    ) -> tuple[NDArray[np.float64], float]:
-        """Advance ``(q, L)`` by ``dt`` with the inputs held; returns ``(q_next, L_next)``."""
-        f = self._fast
-        x_in, u_in, w_in, z_in, dt_in = f.inputs
-        x_in[:3] = q
-        x_in[3] = tether_length
-        u_in[0] = u_gamma
-        w_in[:] = wind
-        z_in[0] = reel_rate
-        dt_in[0] = dt
-        f.eval()
-        out = f.outputs[0]
-        return out[:3].copy(), float(out[3])
+__all__ = ["Phase", "SimulationResult", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -255,8 +157,8 @@ def simulate(
     Parameters
     ----------
     controller : ClosedLoopController
-        An :class:`~kitempfc.controller.MPFController`, a
-        :class:`~kitempfc.field_controller.FieldController` or anything with
+        An :class:`~kitempfc.control.mpfc.MPFController`, a
+        :class:`~kitempfc.control.field_controller.FieldController` or anything with
         the same ``config.dt``, ``kite``, ``reset``, ``set_path`` and ``step``.
         Reset before the run; its sampling time is the simulation's.
     q0 : array_like (3,)

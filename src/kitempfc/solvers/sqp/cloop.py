@@ -1,13 +1,13 @@
-"""The Gauss–Newton SQP loop of :class:`~kitempfc.backends.SQPBackend` in C.
+"""The Gauss–Newton SQP loop of :class:`~kitempfc.solvers.sqp.backend.SQPBackend` in C.
 
-:meth:`SQPBackend._iterate <kitempfc.backends.SQPBackend>` runs one SQP
+:meth:`SQPBackend._iterate <kitempfc.solvers.sqp.backend.SQPBackend>` runs one SQP
 iteration as three compiled calls (``prep``, the DAQP QP, ``expand``) plus a
 few lines of Python (convergence test, best-iterate bookkeeping, the
 non-monotone line search, the copies of the iterate). At ~7 iterations per
 warm-started step the Python part costs about as much as the compiled calls.
 This module emits the *same* loop as C source (:data:`LOOP_TEMPLATE`), compiled
 into the shared object of the SQP functions by
-:func:`kitempfc.codegen.compile_functions`, and :class:`CompiledLoop` calls it
+:func:`kitempfc._build.codegen.compile_functions`, and :class:`CompiledLoop` calls it
 through :mod:`ctypes` on the numpy buffers the Python loop uses, so one solve is
 one foreign call.
 
@@ -451,7 +451,7 @@ def _pointers(arrays: Sequence[NDArray[np.float64]]) -> ctypes.Array[ctypes.c_vo
 class CompiledLoop:
     """ctypes binding of the C loop in the shared object ``so_path``.
 
-    The buffers are those of a :class:`~kitempfc.sqp.CondensedQP` (they must stay
+    The buffers are those of a :class:`~kitempfc.solvers.sqp.condensing.CondensedQP` (they must stay
     alive and never be rebound, which ``CondensedQP`` guarantees); ``best`` are the
     arrays that receive the best near-converged iterate.
     """

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigurationError
+from ..errors import ConfigurationError
 
 __all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "find_compiler"]
 
@@ -134,7 +134,7 @@ def compile_functions(
         Cache directory (default :func:`cache_dir`).
     extra_source : str
         Hand-written C code appended to the generated file (it may call the
-        generated functions by name, e.g. the compiled SQP loop of :mod:`kitempfc._cloop`).
+        generated functions by name, e.g. the compiled SQP loop of :mod:`kitempfc.solvers.sqp.cloop`).
     extra_flags : sequence of str
         Further compiler arguments (include directories, libraries), part of the cache key.
     extra_functions : sequence of casadi.Function

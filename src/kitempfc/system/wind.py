@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _validate as v
+from .. import _validate as v
 
 __all__ = ["ConstantWind", "GustyWind", "WindModel"]
 

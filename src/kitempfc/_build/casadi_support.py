@@ -9,7 +9,7 @@ from typing import Any, Literal
 import casadi as ca
 
 from .codegen import compile_functions
-from .errors import ConfigurationError, SolverError
+from ..errors import ConfigurationError, SolverError
 
 __all__ = ["ORACLE_FUNCTIONS", "SUCCESS_STATUSES", "compile_nlpsol_oracle", "daqp_build_flags", "make_nlpsol"]
 
@@ -69,7 +69,7 @@ def compile_nlpsol_oracle(
 
     CasADi's ``nlpsol`` evaluates its oracle (``nlp_f``, ``nlp_jac_g``, ``nlp_hess_l``, ...)
     with its virtual machine. This builds the solver once, generates and compiles those
-    functions with :func:`kitempfc.codegen.compile_functions` (cached on disk), and builds
+    functions with :func:`kitempfc._build.codegen.compile_functions` (cached on disk), and builds
     it again with them in its function cache (the ``cache`` option of CasADi functions), so
     the plug-in calls the compiled code: same iterates, IPOPT ~1.8× faster on the MPFC NLP.
     Returns ``(solver, CompileReport)``; without compilation, the plain solver.

@@ -25,8 +25,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .paths import Path
-from .simulate import SimulationResult
+from ..sim.simulate import SimulationResult
+from ..system.paths import Path
 
 __all__ = [
     "RunMetrics",
@@ -112,7 +112,7 @@ class RunMetrics:
 
 
 def compute_metrics(result: SimulationResult, *, tol: float = DEFAULT_TOL) -> RunMetrics:
-    """Compute :class:`RunMetrics` for a :class:`~kitempfc.simulate.SimulationResult`."""
+    """Compute :class:`RunMetrics` for a :class:`~kitempfc.sim.simulate.SimulationResult`."""
     st = result.solve_time
     pos = position_error(result)
     full = np.linalg.norm(result.e, axis=1)

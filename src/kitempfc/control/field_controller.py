@@ -1,7 +1,7 @@
 r"""A controller that follows the convergence vector field of problem (11).
 
 :class:`FieldController` turns the field ``v(q, tau) = F w*`` of
-:func:`kitempfc.field.convergence_field` into inputs:
+:func:`kitempfc.control.field.convergence_field` into inputs:
 
 * **Steering.** The kite's heading is a state, so it is steered towards the
   field's direction ``gamma_d = atan2(cos(theta) v_phi, v_theta)``. Two laws:
@@ -46,10 +46,10 @@ r"""A controller that follows the convergence vector field of problem (11).
 
 Inputs are always finite, ``u_tau >= 0`` and ``|u_gamma| <= u_gamma_max``.
 
-The class duck-types :class:`~kitempfc.controller.MPFController` as used by
-:func:`~kitempfc.simulate.simulate` (``config``, ``kite``, ``reset``,
+The class duck-types :class:`~kitempfc.control.mpfc.MPFController` as used by
+:func:`~kitempfc.sim.simulate.simulate` (``config``, ``kite``, ``reset``,
 ``set_path``, ``step``) and implements the
-:class:`~kitempfc.controller.FallbackPolicy` protocol (``__call__``), so it can
+:class:`~kitempfc.control.mpfc.FallbackPolicy` protocol (``__call__``), so it can
 also serve as the MPC's fallback::
 
     field = FieldController(path)
@@ -65,13 +65,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _validate as val
-from .controller import StepResult
-from .errors import ConfigurationError
+from .. import _validate as val
+from ..errors import ConfigurationError
+from ..ocp import MPFCConfig
+from ..system.model import KiteParameters, check_state, dynamics, wrap_angle
+from ..system.paths import Path, path_error
 from .field import FieldResult, convergence_field
-from .model import KiteParameters, check_state, dynamics, wrap_angle
-from .paths import Path, path_error
-from .problem import MPFCConfig
+from .types import StepResult
 
 __all__ = ["FieldController", "FieldInput"]
 
@@ -292,7 +292,7 @@ class FieldController:
         tether_length: float,
         reel_rate: float,
     ) -> NDArray[np.float64]:
-        """:class:`~kitempfc.controller.FallbackPolicy`: return ``(u_tau, u_gamma)``."""
+        """:class:`~kitempfc.control.mpfc.FallbackPolicy`: return ``(u_tau, u_gamma)``."""
         return self.control(q, tau, path=path, wind=wind, tether_length=tether_length, reel_rate=reel_rate).u
 
     def step(

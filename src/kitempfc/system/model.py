@@ -47,8 +47,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _validate as v
-from .errors import StateError
+from .. import _validate as v
+from ..errors import StateError
 
 __all__ = [
     "PHI_MAX",

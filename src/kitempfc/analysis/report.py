@@ -7,10 +7,10 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
 
+from ..sim.scenarios import get_scenario, scenario_names
+from ..sim.simulate import SimulationResult
 from . import plotting
 from .metrics import RunMetrics, compute_metrics
-from .scenarios import get_scenario, scenario_names
-from .simulate import SimulationResult
 
 __all__ = ["SUMMARY_COLUMNS", "reproduce", "write_summary"]
 

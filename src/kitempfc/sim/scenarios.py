@@ -27,14 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _validate as v
-from .controller import MPFController
-from .errors import ConfigurationError
-from .model import KiteParameters
-from .paths import lemniscate
-from .problem import MPFCConfig
+from .. import _validate as v
+from ..control.mpfc import MPFController
+from ..errors import ConfigurationError
+from ..ocp import MPFCConfig
+from ..system.model import KiteParameters
+from ..system.paths import lemniscate
+from ..system.wind import ConstantWind, WindModel
 from .simulate import Phase, SimulationResult, simulate
-from .wind import ConstantWind, WindModel
 
 __all__ = ["INITIAL_STATE", "SCENARIOS", "Scenario", "get_scenario", "run_scenario", "scenario_names"]
 

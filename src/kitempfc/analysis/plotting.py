@@ -14,8 +14,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..sim.simulate import SimulationResult
 from .metrics import DEFAULT_TOL, distance_series, position_error
-from .simulate import SimulationResult
 
 __all__ = ["plot_errors", "plot_flight", "plot_states", "save"]
 

@@ -1,0 +1,122 @@
+"""Types shared by the controllers and the simulator: step results and the controller protocol."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..system.model import KiteParameters
+from ..system.paths import Path
+
+__all__ = ["ClosedLoopController", "FallbackPolicy", "StepResult"]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outcome of one MPFC step.
+
+    Attributes
+    ----------
+    u : ndarray, shape (2,)
+        Applied input ``(u_tau [1/s], u_gamma [rad/s])``; always finite and in bounds.
+    tau : float
+        Virtual-point parameter at the start of the step.
+    error : ndarray, shape (3,)
+        Path error ``e = q - q_ref(tau)`` at the start of the step (heading wrapped).
+    x_pred : ndarray, shape (N+1, 4)
+        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate.
+    u_pred : ndarray, shape (N, 2)
+        Predicted inputs of the returned NLP iterate.
+    success : bool
+        Whether the solver reported convergence.
+    status : str
+        Solver return status (e.g. ``"Solve_Succeeded"``).
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the solver call [s].
+    cost : float
+        Objective value of the returned iterate.
+    terminal_6d : float
+        Value of the left-hand side of (6d) (``<= 0`` when satisfied).
+    terminal_6e : float
+        Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied).
+    fallback : str
+        ``""`` if the NLP solution was applied, else the fallback used.
+    """
+
+    u: NDArray[np.float64]
+    tau: float
+    error: NDArray[np.float64]
+    x_pred: NDArray[np.float64]
+    u_pred: NDArray[np.float64]
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    cost: float
+    terminal_6d: float
+    terminal_6e: float
+    fallback: str = ""
+
+
+class FallbackPolicy(Protocol):
+    """An explicit control law used when the NLP fails (e.g. the vector field of §4)."""
+
+    def __call__(
+        self,
+        q: NDArray[np.float64],
+        tau: float,
+        *,
+        path: Path,
+        wind: NDArray[np.float64],
+        tether_length: float,
+        reel_rate: float,
+    ) -> ArrayLike:
+        """Return ``(u_tau, u_gamma)`` for the measured state and virtual point."""
+        ...
+
+
+class _HasDt(Protocol):
+    @property
+    def dt(self) -> float: ...
+
+
+class ClosedLoopController(Protocol):
+    """What :func:`simulate` needs from a controller.
+
+    :class:`~kitempfc.control.mpfc.MPFController` and
+    :class:`~kitempfc.control.field_controller.FieldController` implement it.
+    """
+
+    @property
+    def config(self) -> _HasDt:
+        """Options with the sampling time ``dt`` [s]."""
+        ...
+
+    @property
+    def kite(self) -> KiteParameters:
+        """Kite parameters (glide ratio, tether length, turn-rate limit)."""
+        ...
+
+    def reset(self, tau: float | None = None) -> None:
+        """Forget internal state before a run."""
+        ...
+
+    def set_path(self, path: Path) -> None:
+        """Switch the reference path (same family)."""
+        ...
+
+    def step(
+        self,
+        q: ArrayLike,
+        *,
+        wind: ArrayLike = ...,
+        tether_length: float | None = ...,
+        reel_rate: float = ...,
+    ) -> StepResult:
+        """Input for the measured state."""
+        ...

@@ -1,0 +1,60 @@
+"""The solver back-end contract: what a controller needs from an NLP solver, and its raw result.
+
+A back end takes a transcribed :class:`~kitempfc.ocp.OCP` once and then solves it many
+times for new parameters. Back ends are registered in :mod:`kitempfc.solvers.registry`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Backend", "BackendResult"]
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """Raw result of one NLP solve.
+
+    Attributes
+    ----------
+    w : ndarray
+        Primal iterate (stage-wise, see :class:`~kitempfc.ocp.transcription.OCP`).
+    lam_x, lam_g : ndarray
+        Multipliers of the variable bounds and of the constraints.
+    cost : float
+        Objective value.
+    success : bool
+        Converged (status in the back end's success set and a finite iterate).
+    status : str
+        Back-end status string.
+    iterations : int
+        Iterations used.
+    """
+
+    w: NDArray[np.float64]
+    lam_x: NDArray[np.float64]
+    lam_g: NDArray[np.float64]
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+
+
+class Backend(Protocol):
+    """What the controller needs from a solver back end."""
+
+    name: str
+
+    def solve(
+        self,
+        w0: NDArray[np.float64],
+        p: NDArray[np.float64],
+        lam_x0: NDArray[np.float64] | None,
+        lam_g0: NDArray[np.float64] | None,
+    ) -> BackendResult:
+        """Solve the NLP from the initial guess ``w0`` for parameters ``p``."""
+        ...
