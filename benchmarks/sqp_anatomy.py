@@ -25,12 +25,13 @@ import numpy as np
 from kitempfc.control.mpfc import MPFController
 from kitempfc.sim import scenarios
 from kitempfc.sim.simulate import simulate
+from kitempfc.solvers import SQPOptions
 from kitempfc.system import model
 
 
 def _active_sets(duration: float) -> None:
     sc = scenarios.get_scenario("nominal")
-    ctrl = MPFController(sc.phases[0].path, sc.kite, sc.config.replace(solver_options={"c_loop": False}))
+    ctrl = MPFController(sc.phases[0].path, sc.kite, sc.config, solver=SQPOptions(c_loop=False))
     qp = ctrl.backend.qp  # type: ignore[attr-defined]
     la, lx = qp.qp.outputs[2], qp.qp.outputs[3]
     patterns: list[tuple[tuple[int, ...], tuple[int, ...]]] = []

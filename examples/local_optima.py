@@ -4,7 +4,7 @@ Run: ``python examples/local_optima.py [--states 60] [--seed 0]``. Prints, for e
 configuration, how many of the random states it solved, how often the virtual point stalled
 (u_tau ~ 0 over the whole horizon), how often it reached the least cost found by any of them,
 how often it found a higher one than the default multi-start, and the median time of the cold
-step. The last row is the multi-start with ``solver_options={"cold_solver": "ipopt"}`` (the cold
+step. The last row is the multi-start with ``solver=SQPOptions(cold_solver="ipopt")`` (the cold
 guesses finished by IPOPT instead of the exact-Hessian SQP, see ``docs/performance.md``).
 """
 
@@ -17,12 +17,12 @@ import numpy as np
 import kitempfc as k
 
 MULTI = ("nominal-rate", "zero-rate", "reference")
-CONFIGS: tuple[tuple[str, k.MPFCConfig], ...] = (
-    ("nominal-rate", k.MPFCConfig(cold_start=("nominal-rate",))),
-    ("zero-rate", k.MPFCConfig(cold_start=("zero-rate",))),
-    ("reference", k.MPFCConfig(cold_start=("reference",))),
-    ("+".join(MULTI) + " (default)", k.MPFCConfig(cold_start=MULTI)),
-    ("+".join(MULTI) + ", cold_solver=ipopt", k.MPFCConfig(cold_start=MULTI, solver_options={"cold_solver": "ipopt"})),
+CONFIGS: tuple[tuple[str, k.MPFCConfig, k.SQPOptions], ...] = (
+    ("nominal-rate", k.MPFCConfig(cold_start=("nominal-rate",)), k.SQPOptions()),
+    ("zero-rate", k.MPFCConfig(cold_start=("zero-rate",)), k.SQPOptions()),
+    ("reference", k.MPFCConfig(cold_start=("reference",)), k.SQPOptions()),
+    ("+".join(MULTI) + " (default)", k.MPFCConfig(cold_start=MULTI), k.SQPOptions()),
+    ("+".join(MULTI) + ", cold_solver=ipopt", k.MPFCConfig(cold_start=MULTI), k.SQPOptions(cold_solver="ipopt")),
 )
 DEFAULT = 3  # index of the default configuration in CONFIGS
 
@@ -39,8 +39,8 @@ def main() -> None:
     path = k.lemniscate()
     costs = []
     rows = []
-    for label, config in CONFIGS:
-        ctrl = k.MPFController(path, config=config)
+    for label, config, solver in CONFIGS:
+        ctrl = k.MPFController(path, config=config, solver=solver)
         c, stalled, failed, times = [], 0, 0, []
         for q in states:
             ctrl.reset()

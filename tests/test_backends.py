@@ -20,7 +20,7 @@ Q0 = (0.8, 0.0, 1.5)
 
 def _warm_problems(config: k.MPFCConfig, steps: tuple[int, ...]) -> list[tuple]:
     """(w0, p, lam_x0, lam_g0) the controller hands to the back end at the given steps (IPOPT closed loop)."""
-    ctrl = k.MPFController(k.lemniscate(), config=config.replace(solver="ipopt", solver_options={}))
+    ctrl = k.MPFController(k.lemniscate(), config=config, solver=k.IpoptOptions())
     seen: list[tuple] = []
     solve = ctrl.backend.solve
 
@@ -40,14 +40,8 @@ def nominal_problems() -> list[tuple]:
 
 
 def _tight_ipopt(ocp: OCP) -> IpoptBackend:
-    opts = {
-        "ipopt.tol": 1e-12,
-        "ipopt.nlp_scaling_method": "none",
-        "ipopt.bound_relax_factor": 0.0,
-        "ipopt.max_iter": 500,
-    }
-    cfg = ocp.config.replace(solver="ipopt", solver_options=opts)
-    return IpoptBackend(OCP(cfg, ocp.family))
+    opts = k.IpoptOptions(tol=1e-12, max_iter=500, extra={"nlp_scaling_method": "none", "bound_relax_factor": 0.0})
+    return IpoptBackend(ocp, opts)
 
 
 @pytest.mark.parametrize("prediction", ["full", "sampled-speed"])
@@ -57,9 +51,9 @@ def test_sqp_agrees_with_ipopt_to_1e6(prediction: str) -> None:
     The guess is a converged IPOPT solution of a closed-loop step, perturbed by 1e-3, so that
     both solvers are in the basin of the same local minimum (the NLP has several, see
     ``docs/performance.md``)."""
-    cfg = k.MPFCConfig(prediction=prediction, solver="sqp", solver_options={"tol": 1e-11, "fallback": "none"})
+    cfg = k.MPFCConfig(prediction=prediction)
     ocp = OCP(cfg, k.lemniscate().family)
-    sqp = SQPBackend(ocp)
+    sqp = SQPBackend(ocp, k.SQPOptions(tol=1e-11, fallback="none"))
     ref = _tight_ipopt(ocp)
     rng = np.random.default_rng(1)
     for w0, p, lx, lg in _warm_problems(cfg, (30, 60, 90)):
@@ -78,9 +72,9 @@ def test_sqp_and_ipopt_solutions_are_the_same_kkt_points(prediction: str, nomina
     """With (6d), (6e) the NLP has several nearby local minima, and from the same guess the
     active-set SQP and the interior-point IPOPT may end on different ones (docs/performance.md).
     Each solution is a KKT point of the other solver: warm started there, it stays within 1e-6."""
-    cfg = k.MPFCConfig(prediction=prediction, solver="sqp", solver_options={"tol": 1e-11, "fallback": "none"})
+    cfg = k.MPFCConfig(prediction=prediction)
     ocp = OCP(cfg, k.lemniscate().family)
-    sqp = SQPBackend(ocp)
+    sqp = SQPBackend(ocp, k.SQPOptions(tol=1e-11, fallback="none"))
     ref = _tight_ipopt(ocp)
     problems = nominal_problems if prediction == "full" else _warm_problems(cfg, (30, 60))
     for w0, p, lx, lg in problems:
@@ -96,13 +90,13 @@ def test_sqp_and_ipopt_solutions_are_the_same_kkt_points(prediction: str, nomina
 
 def test_sqp_gauss_newton_terminal_and_exact_hessians_agree(nominal_problems: list[tuple]) -> None:
     w0, p, lx, lg = nominal_problems[1]
-    base = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"tol": 1e-11}), k.lemniscate().family))
+    base = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family), k.SQPOptions(tol=1e-11))
     ref = base.solve(w0, p, lx, lg)
     guess = ref.w + 1e-3 * np.random.default_rng(2).standard_normal(ref.w.size)
     guess[base.ocp.x_index[0]] = p[base.ocp.layout.x0]
     for hessian in ("gauss-newton-terminal", "exact"):
-        opts = {"tol": 1e-11, "hessian": hessian, "compile": "never", "fallback": "none"}
-        be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=opts), k.lemniscate().family))
+        opts = k.SQPOptions(tol=1e-11, hessian=hessian, compile="never", fallback="none")
+        be = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family), opts)
         res = be.solve(guess, p, ref.lam_x, ref.lam_g)
         assert res.success, (hessian, res.status)
         assert np.max(np.abs(res.w - ref.w)) <= 1e-6
@@ -113,16 +107,16 @@ def test_exact_hessian_second_stage_replaces_the_ipopt_fallback(nominal_problems
     Hessian before IPOPT; it converges to the same KKT point as the unrestricted SQP."""
     fam = k.lemniscate().family
     w0, p, lx, lg = nominal_problems[2]
-    ref = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"tol": 1e-10, "fallback": "none"}), fam))
+    ref = SQPBackend(OCP(k.MPFCConfig(), fam), k.SQPOptions(tol=1e-10, fallback="none"))
     a = ref.solve(w0, p, lx, lg)
     assert a.status == "Solve_Succeeded" and a.iterations > 1
-    opts = {"tol": 1e-10, "max_iter": 1}  # Gauss-Newton cannot converge in one iteration
-    be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=opts), fam))
+    opts = k.SQPOptions(tol=1e-10, max_iter=1)  # Gauss-Newton cannot converge in one iteration
+    be = SQPBackend(OCP(k.MPFCConfig(), fam), opts)
     b = be.solve(w0, p, lx, lg)
     assert b.status == "exact-hessian:Solve_Succeeded" and b.success
     assert be.n_second_stage == 1 and be.n_fallbacks == 0
     assert np.max(np.abs(a.w - b.w)) <= 1e-6
-    off = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={**opts, "second_stage": "none"}), fam))
+    off = SQPBackend(OCP(k.MPFCConfig(), fam), opts.replace(second_stage="none"))
     c = off.solve(w0, p, lx, lg)
     assert c.status.startswith("ipopt-fallback:") and off.n_second_stage == 0 and off.n_fallbacks == 1
 
@@ -131,7 +125,7 @@ def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tupl
     """DAQP checks feasibility on normalised rows; with its default tolerance the SQP stalled at a
     primal infeasibility ~1e-5 of the terminal rows (norms ~1e2). The QP must meet every row of the
     linearisation to far below the KKT tolerance."""
-    be = SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"fallback": "none"}), k.lemniscate().family))
+    be = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family), k.SQPOptions(fallback="none"))
     qp = be.qp
     for w0, p, lx, lg in nominal_problems:
         qp.w[:], qp.p[:], qp.lam_x[:], qp.lam_g[:] = w0, p, lx, lg
@@ -163,9 +157,9 @@ def test_fast_state_validation_matches_check_state() -> None:
 def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], monkeypatch: pytest.MonkeyPatch) -> None:
     w0, p, lx, lg = nominal_problems[0]
     fam = k.lemniscate().family
-    compiled = SQPBackend(OCP(k.MPFCConfig(solver="sqp"), fam))
+    compiled = SQPBackend(OCP(k.MPFCConfig(), fam))
     monkeypatch.setenv("KITEMPFC_CC", "none")  # no compiler: compile="auto" must fall back
-    interpreted = SQPBackend(OCP(k.MPFCConfig(solver="sqp"), fam))
+    interpreted = SQPBackend(OCP(k.MPFCConfig(), fam))
     assert interpreted.compile_report.mode == "interpreted"
     assert "no C compiler" in interpreted.compile_report.reason
     a = compiled.solve(w0, p, lx, lg)
@@ -173,7 +167,7 @@ def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], mo
     assert a.success and b.success
     assert np.max(np.abs(a.w - b.w)) <= 1e-9
     with pytest.raises(ConfigurationError, match="no C compiler"):
-        SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options={"compile": "always"}), fam))
+        SQPBackend(OCP(k.MPFCConfig(), fam), k.SQPOptions(compile="always"))
 
 
 def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -189,7 +183,7 @@ def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.M
         "c": {"qp_hot_start": False},
         "c-hot": {},
     }.items():
-        ctrl = k.MPFController(k.lemniscate(), config=k.MPFCConfig(solver_options=opts))
+        ctrl = k.MPFController(k.lemniscate(), solver=k.SQPOptions(**opts))
         assert (ctrl.backend.qp.loop is None) == (name == "python"), ctrl.backend.qp.loop_reason
         runs[name] = simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 3.0)])
         if name == "c-hot":
@@ -261,7 +255,7 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
 def test_cold_solver_sqp_finds_the_ipopt_cold_start_minimum_without_ipopt() -> None:
     """Default cold_solver="sqp": from the scenarios' initial state the plan of cold_solver="ipopt", no IPOPT."""
     path = k.lemniscate()
-    ctrl_ip = k.MPFController(path, config=k.MPFCConfig(solver_options={"cold_solver": "ipopt"}))
+    ctrl_ip = k.MPFController(path, solver=k.SQPOptions(cold_solver="ipopt"))
     ref = ctrl_ip.step(Q0)
     assert ref.status.startswith("ipopt-fallback")  # the cold guesses handed to IPOPT
     ctrl = k.MPFController(path)
@@ -272,18 +266,41 @@ def test_cold_solver_sqp_finds_the_ipopt_cold_start_minimum_without_ipopt() -> N
     assert np.max(np.abs(res.u_pred - ref.u_pred)) <= 1e-4
 
 
-def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
+def test_solver_is_chosen_by_its_option_object() -> None:
     fam = k.lemniscate().family
-    assert k.MPFCConfig().solver == "auto"
-    assert isinstance(make_backend(OCP(k.MPFCConfig(), fam)), SQPBackend)
-    assert isinstance(make_backend(OCP(k.MPFCConfig(solver_options={"ipopt.max_iter": 5}), fam)), IpoptBackend)
-    assert {"auto", "ipopt", "sqp", "rti"} <= set(BACKENDS)
+    ocp = OCP(k.MPFCConfig(), fam)
+    assert isinstance(make_backend(ocp), SQPBackend)  # the default
+    assert isinstance(make_backend(ocp, k.IpoptOptions(max_iter=5)), IpoptBackend)
+    assert isinstance(make_backend(ocp, k.RTIOptions()), RTIBackend)
+    assert {k.SQPOptions, k.RTIOptions, k.IpoptOptions} <= set(BACKENDS)
+    with pytest.raises(ConfigurationError, match="not by name"):
+        make_backend(ocp, "ipopt")
+    with pytest.raises(ConfigurationError, match="must be an instance of one of SQPOptions"):
+        k.MPFController(k.lemniscate(), solver={"tol": 1e-6})  # type: ignore[arg-type]
+    # the IPOPT fallback reuses the SQP's transcription and is built on first need only
+    sqp = make_backend(ocp, k.SQPOptions())
+    assert isinstance(sqp, SQPBackend) and sqp._ipopt is None
+
+
+def test_problem_and_solver_options_are_frozen_and_hashable() -> None:
+    cfgs = {k.MPFCConfig(), k.MPFCConfig(dt="0.1"), k.MPFCConfig(horizon=5)}
+    assert len(cfgs) == 2  # "0.1" is converted once, at construction
+    assert k.MPFCConfig(dt="0.1").horizon_time == pytest.approx(1.0)
+    assert len({k.SQPOptions(), k.SQPOptions(tol=1e-6), k.RTIOptions(), k.IpoptOptions(extra={"a": 1})}) == 3
+    assert k.IpoptOptions(extra={"b": 1, "a": "x"}).extra == (("a", "x"), ("b", 1))
+    with pytest.raises(ConfigurationError, match=r"without the 'ipopt\.' prefix"):
+        k.IpoptOptions(extra={"ipopt.tol": 1e-3})
+    with pytest.raises(ConfigurationError, match="cannot create NLP solver"):
+        IpoptBackend(OCP(k.MPFCConfig(), k.lemniscate().family), k.IpoptOptions(extra={"bogus_option": 1}))
+    with pytest.raises(ConfigurationError, match="terminal_decrease must be True or False"):
+        k.MPFCConfig(terminal_decrease="false")  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="has no field"):
+        k.MPFCConfig().replace(solver="ipopt")
 
 
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"bogus": 1}, "unknown solver_options"),
         ({"hessian": "newton"}, "hessian must be one of"),
         ({"tol": -1.0}, "tol must be"),
         ({"max_iter": 0}, "max_iter must be"),
@@ -298,13 +315,18 @@ def test_default_solver_is_fast_sqp_and_auto_respects_ipopt_options() -> None:
 )
 def test_sqp_option_errors(options: dict, match: str) -> None:
     with pytest.raises(ConfigurationError, match=match):
-        SQPBackend(OCP(k.MPFCConfig(solver="sqp", solver_options=options), k.lemniscate().family))
+        k.SQPOptions(**options)
+
+
+def test_sqp_option_replace_refuses_unknown_names() -> None:
+    with pytest.raises(ConfigurationError, match=r"has no option\(s\) \['bogus'\]"):
+        k.SQPOptions().replace(bogus=1)
 
 
 def test_rti_respects_bounds_and_tracks_the_path() -> None:
     path = k.lemniscate()
-    cfg = k.MPFCConfig(solver="rti", u_gamma_max=3.0)  # a tight steering bound that the transient hits
-    ctrl = k.MPFController(path, config=cfg)
+    cfg = k.MPFCConfig(u_gamma_max=3.0)  # a tight steering bound that the transient hits
+    ctrl = k.MPFController(path, config=cfg, solver=k.RTIOptions())
     assert isinstance(ctrl.backend, RTIBackend)
     lb, ub = ctrl.ocp.lbw[ctrl.ocp.u_index], ctrl.ocp.ubw[ctrl.ocp.u_index]
     plans = []
@@ -332,7 +354,7 @@ def test_rti_respects_bounds_and_tracks_the_path() -> None:
 
 def test_rti_rejects_exact_hessian() -> None:
     with pytest.raises(ConfigurationError, match="gauss-newton"):
-        RTIBackend(OCP(k.MPFCConfig(solver="rti", solver_options={"hessian": "exact"}), k.lemniscate().family))
+        k.RTIOptions(k.SQPOptions(hessian="exact"))
 
 
 def _tiny(c: float) -> ca.Function:

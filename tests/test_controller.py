@@ -32,7 +32,7 @@ def test_step_result_shapes_and_bounds(ctrl):
 def test_terminal_constraints_hold_at_solution(ctrl):
     """(6d) <= 0 and (6e) >= 0 at the returned solution, recomputed independently."""
     cfg = ctrl.config
-    Q, Qf = np.diag(cfg.Q), np.diag(cfg.Q_e)
+    Q, Qf = np.diag(cfg.Q), np.diag(cfg.Q_f)
     path = ctrl.path
     for q in ([0.6, 0.2, 0.3], [0.45, -0.5, 2.5], [0.7, 0.6, -1.0]):
         ctrl.reset()
@@ -142,7 +142,7 @@ def test_step_rejects_bad_state(ctrl, q, match):
         ({"dt": -0.1}, "sampling time dt must be > 0"),
         ({"Q": (1.0, 1.0)}, "Q must have 3 entries"),
         ({"R": (-1.0, 0.1)}, "R must be non-negative"),
-        ({"prediction": "magic"}, "prediction must be 'full' or 'sampled-speed'"),
+        ({"prediction": "magic"}, r"prediction must be one of \('full', 'sampled-speed'\)"),
         ({"u_gamma_max": 0.0}, "u_gamma_max must be > 0"),
     ],
 )
@@ -152,10 +152,10 @@ def test_config_rejects(kwargs, match):
 
 
 def test_unknown_solver_and_option():
-    with pytest.raises(k.ConfigurationError, match="unknown solver 'nope'; available:"):
-        k.MPFController(k.lemniscate(), config=k.MPFCConfig(solver="nope"))
+    with pytest.raises(k.ConfigurationError, match="solver must be an instance of one of"):
+        k.MPFController(k.lemniscate(), solver="nope")  # type: ignore[arg-type]
     with pytest.raises(k.ConfigurationError, match="cannot create NLP solver"):
-        k.MPFController(k.lemniscate(), config=k.MPFCConfig(solver="ipopt", solver_options={"ipopt.bogus": 1}))
+        k.MPFController(k.lemniscate(), solver=k.IpoptOptions(extra={"bogus": 1}))
 
 
 def test_set_path_requires_same_family(ctrl):
@@ -167,8 +167,7 @@ def test_set_path_requires_same_family(ctrl):
 
 def test_failure_is_reported_and_input_safe():
     """A solver limited to one iteration fails; the failure is reported and the input is finite, in bounds."""
-    cfg = k.MPFCConfig(solver="ipopt", solver_options={"ipopt.max_iter": 1})
-    c = k.MPFController(k.lemniscate(), config=cfg)
+    c = k.MPFController(k.lemniscate(), solver=k.IpoptOptions(max_iter=1))
     res = c.step([0.7, 0.6, -1.0])
     assert not res.success
     assert res.status == "Maximum_Iterations_Exceeded"
@@ -184,8 +183,7 @@ def test_fallback_policy_used_on_failure():
         def __call__(self, q, tau, *, path, wind, tether_length, reel_rate):
             return (0.7, -1.5)
 
-    cfg = k.MPFCConfig(solver="ipopt", solver_options={"ipopt.max_iter": 1})
-    c = k.MPFController(k.lemniscate(), config=cfg, fallback=Policy())
+    c = k.MPFController(k.lemniscate(), solver=k.IpoptOptions(max_iter=1), fallback=Policy())
     res = c.step([0.7, 0.6, -1.0])
     assert res.fallback == "test-policy"
     np.testing.assert_allclose(res.u, [0.7, -1.5])

@@ -239,9 +239,9 @@ def test_field_controller_inputs_bounded_everywhere(path):
 
 
 def test_field_controller_as_mpc_fallback(path):
-    cfg = k.MPFCConfig(solver_options={"ipopt.max_iter": 1})  # every solve fails
+    cfg = k.MPFCConfig()
     field = FieldController(path, config=cfg)
-    mpc = k.MPFController(path, config=cfg, fallback=field)
+    mpc = k.MPFController(path, config=cfg, solver=k.IpoptOptions(max_iter=1), fallback=field)  # every solve fails
     q = np.array([0.5, 0.4, 1.0])
     res = mpc.step(q)
     assert not res.success and res.fallback == "vector-field"

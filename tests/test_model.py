@@ -108,7 +108,8 @@ def test_kite_parameters_validated():
     with pytest.raises(k.ConfigurationError, match="glide_ratio"):
         k.KiteParameters(glide_ratio=0)
     with pytest.raises(ValueError):  # errors are ValueErrors too
-        k.KiteParameters(max_turn_rate=math.nan)
+        k.KiteParameters(glide_ratio=math.nan)
+    assert k.KiteParameters(glide_ratio="4.5").glide_ratio == 4.5  # converted once, at construction
 
 
 def test_wind_models():

@@ -9,6 +9,7 @@ from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, Solv
 from .ocp import OCP, MPFCConfig
 from .sim.scenarios import Scenario, get_scenario, run_scenario, scenario_names
 from .sim.simulate import Phase, SimulationResult, simulate
+from .solvers import IpoptOptions, RTIOptions, SolverOptions, SQPOptions
 from .system.model import KiteParameters, check_state, dynamics, speed, wind_components, wrap_angle
 from .system.paths import Path, PathFamily, circle, lemniscate, path_error
 from .system.plants import Plant
@@ -23,6 +24,7 @@ __all__ = [
     "FieldController",
     "FieldResult",
     "GustyWind",
+    "IpoptOptions",
     "KiteMPFCError",
     "KiteParameters",
     "MPFCConfig",
@@ -32,10 +34,13 @@ __all__ = [
     "PathFamily",
     "Phase",
     "Plant",
+    "RTIOptions",
     "RunMetrics",
+    "SQPOptions",
     "Scenario",
     "SimulationResult",
     "SolverError",
+    "SolverOptions",
     "StateError",
     "StepResult",
     "__version__",

@@ -111,7 +111,7 @@ class FieldController:
     kite : KiteParameters, optional
         Kite model parameters (default :class:`KiteParameters`).
     config : MPFCConfig, optional
-        Supplies ``dt``, ``Q``, ``Q_e`` (= ``Q_f``) and ``u_gamma_max``
+        Supplies ``dt``, ``Q``, ``Q_f`` and ``u_gamma_max``
         (default: the paper's values).
     heading_gain : float
         ``k_gamma`` [1/s], >= 0. Default 5. ``0`` gives the paper's
@@ -147,11 +147,6 @@ class FieldController:
             raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
         self.kite = kite if kite is not None else KiteParameters()
         self.config = config if config is not None else MPFCConfig()
-        if self.config.u_gamma_max > self.kite.max_turn_rate:
-            raise ConfigurationError(
-                f"config.u_gamma_max = {self.config.u_gamma_max} exceeds the kite's max_turn_rate = "
-                f"{self.kite.max_turn_rate}; it must be <= it"
-            )
         self.heading_gain = val.nonnegative("heading_gain", heading_gain, unit="1/s")
         k_tau = 1.0 / self.config.dt if progress_gain is None else progress_gain
         self.progress_gain = val.nonnegative("progress_gain", k_tau, unit="1/s")
@@ -161,9 +156,12 @@ class FieldController:
         self.steering = steering
         self._path = path
         self._Q = np.asarray(self.config.Q, dtype=float)
-        self._Qf = np.asarray(self.config.Q_e, dtype=float)
+        self._Qf = np.asarray(self.config.Q_f, dtype=float)
         if np.any(self._Q <= 0) or np.any(self._Qf <= 0):
-            raise ConfigurationError("the field needs positive definite Q and Q_e (all diagonal entries > 0)")
+            raise ConfigurationError(
+                "the field needs positive definite Q and Q_f (all diagonal entries > 0), "
+                f"got Q = {self.config.Q}, Q_f = {self.config.Q_f}"
+            )
         self._tau: float | None = None
 
     # ------------------------------------------------------------ interface

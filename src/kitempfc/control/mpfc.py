@@ -46,7 +46,7 @@ from .. import _validate as v
 from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError, StateError
 from ..ocp import NU, NX, OCP, MPFCConfig
-from ..solvers import BackendResult, RTIBackend, make_backend
+from ..solvers import BackendResult, RTIBackend, SolverOptions, SQPOptions, make_backend
 from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
 from .types import FallbackPolicy, StepResult
@@ -97,7 +97,13 @@ class MPFController:
     kite : KiteParameters, optional
         Kite used by the prediction model (glide ratio, default tether length).
     config : MPFCConfig, optional
-        Problem and solver options (default: the paper's values).
+        The problem (default: the paper's values).
+    solver : SQPOptions, RTIOptions or IpoptOptions, optional
+        How the problem is solved: the option object of a registered back end
+        (:mod:`kitempfc.solvers.registry`). Default :class:`~kitempfc.solvers.SQPOptions` ().
+    fallback : FallbackPolicy, optional
+        Explicit control law applied when a solve fails (e.g. a
+        :class:`~kitempfc.control.field_controller.FieldController`).
 
     Examples
     --------
@@ -114,28 +120,22 @@ class MPFController:
         kite: KiteParameters | None = None,
         config: MPFCConfig | None = None,
         *,
+        solver: SolverOptions | None = None,
         fallback: FallbackPolicy | None = None,
     ) -> None:
         if not isinstance(path, Path):
             raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
+        if kite is not None and not isinstance(kite, KiteParameters):
+            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {type(kite).__name__}")
+        if config is not None and not isinstance(config, MPFCConfig):
+            raise ConfigurationError(f"config must be a kitempfc.MPFCConfig, got {type(config).__name__}")
         self.kite = kite if kite is not None else KiteParameters()
         self.config = config if config is not None else MPFCConfig()
-        if self.config.u_gamma_max > self.kite.max_turn_rate:
-            raise ConfigurationError(
-                f"config.u_gamma_max = {self.config.u_gamma_max} exceeds the kite's max_turn_rate = "
-                f"{self.kite.max_turn_rate}; it must be <= it"
-            )
-        path.check_admissibility(
-            KiteParameters(
-                glide_ratio=self.kite.glide_ratio,
-                tether_length=self.kite.tether_length,
-                max_turn_rate=self.config.u_gamma_max,
-            ),
-            path.wind,
-        )
+        path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
         self._path = path
         self.ocp = OCP(self.config, path.family)
-        self.backend = make_backend(self.ocp)
+        self.solver_options = SQPOptions() if solver is None else solver
+        self.backend = make_backend(self.ocp, self.solver_options)
         # Buffered evaluation of the small OCP functions used every step (a plain CasADi call
         # from Python costs 20-50 us of argument conversion; see kitempfc._build.codegen).
         self._f_terminal = BufferedFunction(self.ocp.f_terminal)
@@ -145,7 +145,7 @@ class MPFController:
         # RTI: when its prepared QP is valid, the back end ignores the guess, so none is built
         self._rti = self.backend if isinstance(self.backend, RTIBackend) else None
         self.fallback_policy = fallback
-        self._Qe = np.asarray(self.config.Q_e)
+        self._Qf = np.asarray(self.config.Q_f)
         self._tau: float | None = None
         self._plan: _Plan | None = None
 
@@ -180,7 +180,7 @@ class MPFController:
 
     def initial_tau(self, q: ArrayLike) -> float:
         """The documented initial virtual point: argmin over tau of ``||e(q, tau)||_{Q_f}``."""
-        return self._path.closest_tau(q, weights=self._Qe)
+        return self._path.closest_tau(q, weights=self._Qf)
 
     # ------------------------------------------------------------------- step
     def step(

@@ -50,30 +50,26 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..sim.scenarios import get_scenario
 from ..sim.simulate import simulate
-from ..solvers import BackendResult, RTIBackend, SQPBackend
+from ..solvers import BackendResult, IpoptOptions, RTIBackend, RTIOptions, SolverOptions, SQPBackend, SQPOptions
 from ..system.plants import Plant
 
 __all__ = ["add_arguments", "run"]
 
 #: IPOPT's own defaults (made explicit: the library's IPOPT back end otherwise caps max_iter at 200).
-PLAIN_IPOPT_OPTIONS = {"ipopt.tol": 1e-8, "ipopt.max_iter": 3000, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+PLAIN_IPOPT_OPTIONS = IpoptOptions(tol=1e-8, max_iter=3000, warm_start=False)
 SCENARIO_NAMES = ("nominal", "sampled-speed", "pumping-cycle")
 
 
-def _configs(base: MPFCConfig) -> dict[str, MPFCConfig]:
+def _configs(base: MPFCConfig) -> dict[str, tuple[MPFCConfig, SolverOptions]]:
+    """The benchmarked configurations: name -> (problem, solver options)."""
+    plain = base.replace(graph="MX", warm_start=False, cold_start=("nominal-rate",))
     return {
-        "plain": base.replace(
-            graph="MX",
-            solver="ipopt",
-            solver_options=dict(PLAIN_IPOPT_OPTIONS),
-            warm_start=False,
-            cold_start=("nominal-rate",),
-        ),
-        "ipopt": base.replace(solver="ipopt", solver_options={}),
-        "sqp": base.replace(solver="sqp", solver_options={}),
-        "sqp-pyloop": base.replace(solver="sqp", solver_options={"c_loop": False}),
-        "sqp-coldipopt": base.replace(solver="sqp", solver_options={"cold_solver": "ipopt"}),
-        "rti": base.replace(solver="rti", solver_options={}),
+        "plain": (plain, PLAIN_IPOPT_OPTIONS),
+        "ipopt": (base, IpoptOptions()),
+        "sqp": (base, SQPOptions()),
+        "sqp-pyloop": (base, SQPOptions(c_loop=False)),
+        "sqp-coldipopt": (base, SQPOptions(cold_solver="ipopt")),
+        "rti": (base, RTIOptions()),
     }
 
 
@@ -129,11 +125,14 @@ def _stats(x: NDArray[np.float64]) -> dict[str, float]:
     }
 
 
-def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps: int) -> dict[str, Any]:
+def _bench_one(
+    name: str, setup: tuple[MPFCConfig, SolverOptions], scenario: str, duration: float, reps: int
+) -> dict[str, Any]:
     sc = get_scenario(scenario)
+    cfg, solver = setup
     cfg = cfg.replace(prediction=sc.config.prediction)
     t0 = time.perf_counter()
-    ctrl = MPFController(sc.phases[0].path, sc.kite, cfg)
+    ctrl = MPFController(sc.phases[0].path, sc.kite, cfg, solver=solver)
     build = time.perf_counter() - t0
     probe = _Probe(ctrl.backend)
     plant = Plant(sc.kite)
@@ -205,7 +204,7 @@ def _timeit(f: Any, n: int) -> float:
 def _floor(n: int) -> dict[str, Any]:
     """Time the building blocks of one SQP iteration on a representative state."""
     sc = get_scenario("nominal")
-    ctrl = MPFController(sc.phases[0].path, sc.kite, MPFCConfig(solver="sqp"))
+    ctrl = MPFController(sc.phases[0].path, sc.kite, MPFCConfig(), solver=SQPOptions())
     res = simulate(ctrl, np.asarray(sc.q0), sc.phases, duration=10.0)
     be: SQPBackend = ctrl.backend  # type: ignore[assignment]
     qp = be.qp

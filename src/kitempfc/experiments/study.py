@@ -48,6 +48,7 @@ from ..control.field_controller import FieldController
 from ..errors import ConfigurationError, KiteMPFCError
 from ..ocp import MPFCConfig
 from ..sim.simulate import Phase, simulate
+from ..solvers import IpoptOptions, RTIOptions, SolverOptions, SQPOptions
 from ..system.model import KiteParameters, dynamics, wrap_angle
 from ..system.paths import Path, lemniscate, path_error
 from ..system.plants import Plant
@@ -120,17 +121,26 @@ def initial_states(
 _WORKER: dict[str, Any] = {}
 
 
+#: The MPC solvers the study can use (``--solver``).
+SOLVERS: dict[str, SolverOptions] = {"ipopt": IpoptOptions(), "sqp": SQPOptions(), "rti": RTIOptions()}
+
+
 def _controller(name: str, horizon: int = 10, solver: str = "ipopt") -> Any:
     key = f"{name}/N={horizon}/{solver}"
     if key not in _WORKER:
         from ..control.mpfc import MPFController
 
+        if solver not in SOLVERS:
+            raise ConfigurationError(f"unknown solver {solver!r}; choose from {tuple(SOLVERS)}")
+        options = SOLVERS[solver]
         path = lemniscate()
-        base = MPFCConfig(horizon=horizon, solver=solver)
+        base = MPFCConfig(horizon=horizon)
         if name == "terminal":
-            _WORKER[key] = MPFController(path, config=base)
+            _WORKER[key] = MPFController(path, config=base, solver=options)
         elif name == "penalty-only":
-            _WORKER[key] = MPFController(path, config=base.replace(terminal_decrease=False, terminal_progress=False))
+            _WORKER[key] = MPFController(
+                path, config=base.replace(terminal_decrease=False, terminal_progress=False), solver=options
+            )
         elif name == "vector-field":
             _WORKER[key] = FieldController(path, config=base)
         else:
@@ -624,7 +634,7 @@ def proposition6_run(
     tau = ctrl.project(q, tau)
     q[2] = consistent_heading(ctrl, q, tau)
     n = round(duration / dt)
-    Qf = np.asarray(cfg.Q_e)
+    Qf = np.asarray(cfg.Q_f)
     Qd = np.asarray(cfg.Q)
     cols: dict[str, list[float]] = {k: [] for k in ("t", "V", "c", "rate", "frate", "mis", "ex")}
     for k in range(n + 1):
@@ -706,7 +716,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--solver",
         default="ipopt",
-        help="NLP back end of the MPC (default ipopt, the paper's solver; 'auto' = MPFCConfig's default)",
+        choices=tuple(SOLVERS),
+        help="NLP back end of the MPC (default ipopt, the paper's solver; sqp = the library's default)",
     )
     parser.add_argument("--spread", type=float, default=1.0, help="scale of the initial-state box (default 1)")
     parser.add_argument(

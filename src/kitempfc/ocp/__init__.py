@@ -1,6 +1,6 @@
 """The optimal control problem: its configuration and its transcription to an NLP."""
 
-from .config import MPFCConfig, default_solver_options
+from .config import COLD_START_GUESSES, MPFCConfig
 from .transcription import NU, NX, OCP, ParameterLayout
 
-__all__ = ["NU", "NX", "OCP", "MPFCConfig", "ParameterLayout", "default_solver_options"]
+__all__ = ["COLD_START_GUESSES", "NU", "NX", "OCP", "MPFCConfig", "ParameterLayout"]

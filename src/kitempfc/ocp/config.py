@@ -1,15 +1,20 @@
 """Validated configuration of the MPFC problem (paper eq. 6, defaults of eq. 12).
 
-:class:`MPFCConfig` is frozen and hashable; see :mod:`kitempfc.ocp.transcription`
-for the NLP it describes.
+:class:`MPFCConfig` describes the *problem* (horizon, sampling time, weights, bounds,
+terminal options, prediction model) and how the controller starts its solves (warm start,
+cold-start guesses). It is frozen and hashable, and every field is converted and checked
+once, at construction. How the problem is *solved* is a separate, typed option object
+passed to the controller as ``solver=`` (:class:`~kitempfc.solvers.SQPOptions`,
+:class:`~kitempfc.solvers.RTIOptions`, :class:`~kitempfc.solvers.IpoptOptions`).
+See :mod:`kitempfc.ocp.transcription` for the NLP it describes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -17,22 +22,37 @@ from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import PHI_MAX
 
-__all__ = ["Graph", "MPFCConfig", "Prediction", "default_solver_options"]
+__all__ = ["COLD_START_GUESSES", "ColdStartGuess", "Graph", "MPFCConfig", "Prediction"]
 
 Prediction = Literal["full", "sampled-speed"]
 Graph = Literal["SX", "MX"]
+ColdStartGuess = Literal["nominal-rate", "zero-rate", "reference"]
+#: The initial guesses a cold start can try (see :mod:`kitempfc.control.mpfc`).
+COLD_START_GUESSES: tuple[str, ...] = get_args(ColdStartGuess)
 
 
-def _diag3(name: str, value: Any, size: int) -> tuple[float, ...]:
+def _diag(name: str, value: Any, size: int) -> tuple[float, ...]:
     arr = v.vector(name, value, size)
     if np.any(arr < 0):
         raise ConfigurationError(f"{name} must be non-negative (diagonal weights), got {tuple(arr)}")
     return tuple(float(a) for a in arr)
 
 
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigurationError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in allowed:
+        raise ConfigurationError(f"{name} must be one of {allowed}, got {value!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class MPFCConfig:
-    r"""Validated options of the MPFC problem (defaults: the paper's eq. 12).
+    r"""The MPFC problem of eq. (6), validated (defaults: the paper's eq. 12).
 
     Parameters
     ----------
@@ -40,11 +60,12 @@ class MPFCConfig:
         Number of shooting intervals :math:`N` (>= 1). Default 10.
     dt : float
         Sampling time :math:`\delta` [s] (> 0). Default 0.1 s. ``T = N*dt``.
-    Q, Q_e, R : tuple of float
+    Q, Q_f, R : tuple of float
         Diagonals of the stage weight :math:`Q` (3), the terminal weight
-        :math:`Q_f` (3) and the input weight :math:`R` on ``(u_tau, u_gamma)`` (2).
+        :math:`Q_f` (3) and the input weight :math:`R` on ``(u_tau, u_gamma)`` (2), >= 0.
     u_gamma_max : float
-        Steering limit [rad/s], > 0. Default 20.
+        Steering limit :math:`u_\gamma^{max}` [rad/s], > 0: the bound of the OCP, of every
+        applied input and of the path's input admissibility check (Assumption 4). Default 20.
     u_tau_max : float
         Upper bound on the virtual speed [1/s] (> 0, ``inf`` allowed; the paper has none).
     terminal_penalty : bool
@@ -63,28 +84,21 @@ class MPFCConfig:
         ``theta in [0, pi/2 - margin]``, ``|phi| <= pi/2 - margin``.
     graph : {"SX", "MX"}
         CasADi expression graph used for the NLP.
-    solver : str
-        Solver back end, a key of :data:`kitempfc.solvers.registry.BACKENDS`: ``"sqp"``
-        (condensed SQP, compiled, converged to a KKT tolerance, IPOPT fallback),
-        ``"rti"`` (real-time iteration, an approximation), ``"ipopt"``. The default
-        ``"auto"`` is ``"sqp"``, or ``"ipopt"`` when ``solver_options`` holds
-        ``"ipopt.*"`` keys (see ``docs/performance.md``).
-    solver_options : mapping, optional
-        Options passed to the plug-in, merged over the defaults of
-        :func:`default_solver_options`. Keys are validated by CasADi when the
-        NLP is built; unknown keys raise :class:`ConfigurationError`.
     warm_start : bool
         Warm start each solve from the shifted previous solution (primal and dual).
     cold_start : tuple of str
         Initial guesses tried at a cold start, best converged cost kept; any of
-        ``"nominal-rate"``, ``"zero-rate"``, ``"reference"`` (see
-        :mod:`kitempfc.control.mpfc`). One entry = a single cold solve.
+        :data:`COLD_START_GUESSES` (``"nominal-rate"``, ``"zero-rate"``, ``"reference"``,
+        see :mod:`kitempfc.control.mpfc`). One entry = a single cold solve.
+
+    Numbers given as strings or numpy scalars are converted (``dt="0.1"`` gives ``0.1``);
+    booleans must be ``True`` or ``False``. Instances are hashable and compare by value.
     """
 
     horizon: int = 10
     dt: float = 0.1
     Q: tuple[float, float, float] = (1000.0, 1000.0, 3.0)
-    Q_e: tuple[float, float, float] = (500.0, 500.0, 150.0)
+    Q_f: tuple[float, float, float] = (500.0, 500.0, 150.0)
     R: tuple[float, float] = (0.1, 0.01)
     u_gamma_max: float = 20.0
     u_tau_max: float = math.inf
@@ -95,37 +109,44 @@ class MPFCConfig:
     rk4_steps: int = 1
     state_margin: float = 1e-3
     graph: Graph = "SX"
-    solver: str = "auto"  # fast default, see kitempfc.solvers.registry.auto_backend
-    solver_options: Mapping[str, Any] | None = None
     warm_start: bool = True
-    cold_start: tuple[str, ...] = ("nominal-rate", "zero-rate", "reference")
-    _frozen_options: tuple[tuple[str, Any], ...] = field(init=False, repr=False, compare=False, default=())
+    cold_start: tuple[ColdStartGuess, ...] = ("nominal-rate", "zero-rate", "reference")
 
     def __post_init__(self) -> None:
-        v.positive_int("horizon N", self.horizon)
-        v.positive("sampling time dt", self.dt, unit="s")
-        object.__setattr__(self, "Q", _diag3("Q", self.Q, 3))
-        object.__setattr__(self, "Q_e", _diag3("Q_e", self.Q_e, 3))
-        object.__setattr__(self, "R", _diag3("R", self.R, 2))
-        v.positive("u_gamma_max", self.u_gamma_max, unit="rad/s")
-        if not (isinstance(self.u_tau_max, (int, float)) and self.u_tau_max > 0):
-            raise ConfigurationError(f"u_tau_max must be > 0 (inf allowed), got {self.u_tau_max!r}")
-        if self.prediction not in ("full", "sampled-speed"):
-            raise ConfigurationError(f"prediction must be 'full' or 'sampled-speed', got {self.prediction!r}")
-        if self.graph not in ("SX", "MX"):
-            raise ConfigurationError(f"graph must be 'SX' or 'MX', got {self.graph!r}")
-        v.positive_int("rk4_steps", self.rk4_steps)
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        put("horizon", v.positive_int("horizon N", self.horizon))
+        put("dt", v.positive("sampling time dt", self.dt, unit="s"))
+        put("Q", _diag("Q", self.Q, 3))
+        put("Q_f", _diag("Q_f", self.Q_f, 3))
+        put("R", _diag("R", self.R, 2))
+        put("u_gamma_max", v.positive("u_gamma_max", self.u_gamma_max, unit="rad/s"))
+        try:
+            u_tau_max = float(self.u_tau_max)
+        except (TypeError, ValueError):
+            u_tau_max = math.nan
+        if not u_tau_max > 0:
+            raise ConfigurationError(f"u_tau_max must be a number > 0 [1/s] (inf allowed), got {self.u_tau_max!r}")
+        put("u_tau_max", u_tau_max)
+        for name in ("terminal_penalty", "terminal_decrease", "terminal_progress", "warm_start"):
+            put(name, _flag(name, getattr(self, name)))
+        put("prediction", _choice("prediction", self.prediction, get_args(Prediction)))
+        put("graph", _choice("graph", self.graph, get_args(Graph)))
+        put("rk4_steps", v.positive_int("rk4_steps", self.rk4_steps))
         margin = v.nonnegative("state_margin", self.state_margin, unit="rad")
         if margin >= PHI_MAX:
-            raise ConfigurationError(f"state_margin must be < pi/2, got {margin}")
-        if self.solver_options is not None and not isinstance(self.solver_options, Mapping):
-            raise ConfigurationError(f"solver_options must be a mapping, got {type(self.solver_options).__name__}")
-        object.__setattr__(self, "solver_options", dict(self.solver_options or {}))
-        guesses = tuple(self.cold_start) if not isinstance(self.cold_start, str) else (self.cold_start,)
-        allowed = ("nominal-rate", "zero-rate", "reference")
-        if not guesses or any(g not in allowed for g in guesses):
-            raise ConfigurationError(f"cold_start must be a non-empty tuple of {allowed}, got {self.cold_start!r}")
-        object.__setattr__(self, "cold_start", guesses)
+            raise ConfigurationError(f"state_margin must be < pi/2 rad, got {margin}")
+        put("state_margin", margin)
+        raw = self.cold_start
+        guesses = (raw,) if isinstance(raw, str) else raw
+        try:
+            guesses = tuple(guesses)
+        except TypeError:
+            guesses = ()
+        if not guesses or any(not isinstance(g, str) or g not in COLD_START_GUESSES for g in guesses):
+            raise ConfigurationError(f"cold_start must be a non-empty tuple of {COLD_START_GUESSES}, got {raw!r}")
+        put("cold_start", guesses)
 
     @property
     def horizon_time(self) -> float:
@@ -134,30 +155,8 @@ class MPFCConfig:
 
     def replace(self, **changes: Any) -> MPFCConfig:
         """Return a copy with some fields changed (validated again)."""
-        fields = {k: getattr(self, k) for k in self.__dataclass_fields__ if not k.startswith("_")}
-        fields.update(changes)
-        return MPFCConfig(**fields)
-
-
-def default_solver_options(solver: str, warm_start: bool) -> dict[str, Any]:
-    """Defaults used for each solver plug-in (silent, tuned for MPC)."""
-    if solver == "ipopt":
-        opts: dict[str, Any] = {
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.tol": 1e-8,
-            "ipopt.max_iter": 200,
-            "print_time": False,
-        }
-        if warm_start:
-            opts.update(
-                {
-                    "ipopt.warm_start_init_point": "yes",
-                    "ipopt.warm_start_bound_push": 1e-8,
-                    "ipopt.warm_start_mult_bound_push": 1e-8,
-                    "ipopt.warm_start_slack_bound_push": 1e-8,
-                    "ipopt.mu_init": 1e-4,
-                }
-            )
-        return opts
-    return {"print_time": False}
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            allowed = ", ".join(f.name for f in dataclasses.fields(self))
+            raise ConfigurationError(f"MPFCConfig has no field(s) {unknown}; fields: {allowed}")
+        return dataclasses.replace(self, **changes)

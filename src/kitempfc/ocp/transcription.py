@@ -107,7 +107,7 @@ class OCP:
         x0_hat = p[lay.x0]
 
         Qd = ca.DM(cfg.Q)
-        Qe = ca.DM(cfg.Q_e)
+        Qf = ca.DM(cfg.Q_f)
         Rd = ca.DM(cfg.R)
 
         # --- continuous dynamics of the augmented state, as a Function so the
@@ -143,8 +143,8 @@ class OCP:
 
         # terminal constraint expressions as a function of (x_N, u_{N-1}, p)
         qdot_T = f_ode(xs, us, ps)[0:3]
-        c6d = 0.5 * ca.dot(e_s, Qd * e_s) + ca.dot(e_s, Qe * qdot_T)
-        c6e = ca.dot(e_s, Qe * m_ref)
+        c6d = 0.5 * ca.dot(e_s, Qd * e_s) + ca.dot(e_s, Qf * qdot_T)
+        c6e = ca.dot(e_s, Qf * m_ref)
         self.f_terminal = ca.Function("terminal", [xs, us, ps], [c6d, c6e], ["x", "u", "p"], ["c6d", "c6e"])
 
         # --- decision variables, stage-wise
@@ -167,7 +167,7 @@ class OCP:
             ubg += [0.0] * NX
         e_N = self.f_error(X[N], p)[0]
         if cfg.terminal_penalty:
-            J += 0.5 * ca.dot(e_N, Qe * e_N)
+            J += 0.5 * ca.dot(e_N, Qf * e_N)
         c6d, c6e = self.f_terminal(X[N], U[N - 1], p)
         self.terminal_rows: dict[str, int] = {}
         row = NX * (N + 1)

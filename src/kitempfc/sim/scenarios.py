@@ -31,6 +31,7 @@ from .. import _validate as v
 from ..control.mpfc import MPFController
 from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
+from ..solvers import SolverOptions, SQPOptions
 from ..system.model import KiteParameters
 from ..system.paths import lemniscate
 from ..system.wind import ConstantWind, WindModel
@@ -60,7 +61,7 @@ class Scenario:
     name : str
     description : str
     config : MPFCConfig
-        Controller options.
+        The control problem.
     phases : tuple of Phase
         Path / reel schedule (repeated if ``duration`` is longer).
     duration : float
@@ -73,6 +74,8 @@ class Scenario:
     wind : WindModel
     paper : str
         Where the scenario appears in the paper.
+    solver : SQPOptions, RTIOptions or IpoptOptions
+        How the controller solves it (default :class:`~kitempfc.solvers.SQPOptions` ()).
     """
 
     name: str
@@ -85,18 +88,21 @@ class Scenario:
     kite: KiteParameters = field(default_factory=KiteParameters)
     wind: WindModel = field(default_factory=ConstantWind)
     paper: str = ""
+    solver: SolverOptions = field(default_factory=SQPOptions)
 
     def run(
         self,
         *,
         duration: float | None = None,
         config: MPFCConfig | None = None,
+        solver: SolverOptions | None = None,
         progress: Callable[[int, int], None] | None = None,
     ) -> SimulationResult:
-        """Simulate the scenario; ``config`` replaces the scenario's controller options."""
+        """Simulate the scenario; ``config`` replaces the scenario's problem, ``solver`` its solver options."""
         cfg = config if config is not None else self.config
+        options = solver if solver is not None else self.solver
         dur = self.duration if duration is None else v.positive("duration", duration, unit="s")
-        controller = MPFController(self.phases[0].path, self.kite, cfg)
+        controller = MPFController(self.phases[0].path, self.kite, cfg, solver=options)
         return simulate(
             controller,
             np.asarray(self.q0),
@@ -110,6 +116,7 @@ class Scenario:
                 "seed": self.seed,
                 "q0": list(self.q0),
                 "config": repr(cfg),
+                "solver": repr(options),
                 "paper": self.paper,
             },
             progress=progress,
@@ -185,7 +192,8 @@ def run_scenario(
     *,
     duration: float | None = None,
     config: MPFCConfig | None = None,
+    solver: SolverOptions | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationResult:
     """Run the named scenario (see :class:`Scenario.run`)."""
-    return get_scenario(name).run(duration=duration, config=config, progress=progress)
+    return get_scenario(name).run(duration=duration, config=config, solver=solver, progress=progress)

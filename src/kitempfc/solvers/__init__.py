@@ -1,9 +1,14 @@
-"""NLP solver back ends of the MPFC problem: the contract, the registry and the solvers."""
+"""NLP solver back ends of the MPFC problem: the contract, the option objects, the registry.
+
+Choose a solver by passing its option object to the controller: ``solver=SQPOptions()``
+(the default: condensed SQP, compiled, converged), ``solver=RTIOptions()`` (real-time
+iteration), ``solver=IpoptOptions()`` (the paper's solver).
+"""
 
 from .base import Backend, BackendResult
-from .ipopt import IpoptBackend
-from .registry import BACKENDS, auto_backend, make_backend
-from .sqp import CondensedQP, RTIBackend, SQPBackend, SQPOptions
+from .ipopt import IpoptBackend, IpoptOptions
+from .registry import BACKENDS, SolverOptions, make_backend, register_backend
+from .sqp import CondensedQP, RTIBackend, RTIOptions, SQPBackend, SQPOptions
 
 __all__ = [
     "BACKENDS",
@@ -11,9 +16,12 @@ __all__ = [
     "BackendResult",
     "CondensedQP",
     "IpoptBackend",
+    "IpoptOptions",
     "RTIBackend",
+    "RTIOptions",
     "SQPBackend",
     "SQPOptions",
-    "auto_backend",
+    "SolverOptions",
     "make_backend",
+    "register_backend",
 ]

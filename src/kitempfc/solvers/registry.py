@@ -1,45 +1,52 @@
-"""Registry of the solver back ends: name -> factory ``(ocp) -> Backend``."""
+"""Registry of the solver back ends: the type of a solver option object -> its back end.
+
+A controller is given a typed option object (``solver=SQPOptions(...)``,
+``RTIOptions(...)``, ``IpoptOptions(...)``); :func:`make_backend` builds the back end
+registered for its type. A new solver registers its option class and a factory
+``(ocp, options) -> Backend`` with :func:`register_backend`.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any, TypeAlias
 
 from ..errors import ConfigurationError
 from ..ocp import OCP
 from .base import Backend
-from .ipopt import IpoptBackend
+from .ipopt import IpoptBackend, IpoptOptions
 from .sqp.backend import SQPBackend
+from .sqp.options import RTIOptions, SQPOptions
 from .sqp.rti import RTIBackend
 
-__all__ = ["BACKENDS", "auto_backend", "make_backend"]
+__all__ = ["BACKENDS", "SolverOptions", "make_backend", "register_backend"]
 
+#: The solver option objects the library ships.
+SolverOptions: TypeAlias = SQPOptions | RTIOptions | IpoptOptions
 
-def auto_backend(ocp: OCP) -> Backend:
-    """The default back end (``solver="auto"``).
-
-    :class:`SQPBackend` (converged, fast), unless ``solver_options`` contains
-    IPOPT options (``"ipopt.*"`` keys), which select :class:`IpoptBackend`.
-    """
-    opts = ocp.config.solver_options or {}
-    if any(str(k).startswith("ipopt.") for k in opts):
-        return IpoptBackend(ocp)
-    return SQPBackend(ocp)
-
-
-#: Registry: solver name -> factory ``(ocp) -> Backend``.
-BACKENDS: dict[str, Callable[[OCP], Backend]] = {
-    "auto": auto_backend,
-    "ipopt": IpoptBackend,
-    "sqp": SQPBackend,
-    "rti": RTIBackend,
+#: Registry: option type -> factory ``(ocp, options) -> Backend``.
+BACKENDS: dict[type, Callable[[OCP, Any], Backend]] = {
+    SQPOptions: SQPBackend,
+    RTIOptions: RTIBackend,
+    IpoptOptions: IpoptBackend,
 }
 
 
-def make_backend(ocp: OCP) -> Backend:
-    """Create the back end named by ``ocp.config.solver``."""
-    name = ocp.config.solver
-    try:
-        factory = BACKENDS[name]
-    except KeyError:
-        raise ConfigurationError(f"unknown solver {name!r}; available: {', '.join(sorted(BACKENDS))}") from None
-    return factory(ocp)
+def register_backend(options_type: type, factory: Callable[[OCP, Any], Backend]) -> None:
+    """Register ``factory(ocp, options)`` as the back end for option objects of ``options_type``."""
+    if not isinstance(options_type, type):
+        raise ConfigurationError(f"options_type must be a class, got {options_type!r}")
+    if not callable(factory):
+        raise ConfigurationError(f"factory must be callable (ocp, options) -> Backend, got {factory!r}")
+    BACKENDS[options_type] = factory
+
+
+def make_backend(ocp: OCP, options: Any = None) -> Backend:
+    """Create the back end for the solver option object ``options`` (default :class:`SQPOptions`)."""
+    opts = SQPOptions() if options is None else options
+    factory = BACKENDS.get(type(opts))
+    if factory is None:
+        known = ", ".join(t.__name__ for t in BACKENDS)
+        hint = " (solvers are chosen by option object, not by name)" if isinstance(opts, str) else ""
+        raise ConfigurationError(f"solver must be an instance of one of {known}{hint}; got {opts!r}")
+    return factory(ocp, opts)

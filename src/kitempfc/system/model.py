@@ -80,18 +80,18 @@ class KiteParameters:
         Aerodynamic glide ratio :math:`E` [-], > 0. Default 5.
     tether_length : float
         Nominal tether length :math:`L` [m], > 0. Default 100 m.
-    max_turn_rate : float
-        Steering limit :math:`u_\\gamma^{max}` [rad/s], > 0. Default 20 (paper, eq. 12).
+
+    The steering limit :math:`u_\\gamma^{max}` is a bound of the control problem
+    (:attr:`kitempfc.MPFCConfig.u_gamma_max`), not a parameter of the prediction model.
+    Numbers given as strings or numpy scalars are converted once, at construction.
     """
 
     glide_ratio: float = 5.0
     tether_length: float = 100.0
-    max_turn_rate: float = 20.0
 
     def __post_init__(self) -> None:
-        v.positive("glide_ratio E", self.glide_ratio)
-        v.positive("tether_length L", self.tether_length, unit="m")
-        v.positive("max_turn_rate u_gamma_max", self.max_turn_rate, unit="rad/s")
+        object.__setattr__(self, "glide_ratio", v.positive("glide_ratio E", self.glide_ratio))
+        object.__setattr__(self, "tether_length", v.positive("tether_length L", self.tether_length, unit="m"))
 
 
 def _lib(*args: Any) -> Any:

@@ -18,7 +18,7 @@ Heading conventions: the numeric :meth:`Path.reference` returns a *continuous*
 ``gamma_ref`` (unwrapped along the path, so a loop path gains 2*pi per period);
 the symbolic ``reference`` used inside the NLP returns ``atan2`` in
 ``(-pi, pi]``, which is only ever used through the wrapped heading error
-:func:`heading_error`, so the branch cut never matters.
+(:func:`path_error`), so the branch cut never matters.
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ __all__ = [
     "PathFamily",
     "PathSample",
     "circle",
-    "heading_error",
     "lemniscate",
     "path_error",
 ]
@@ -154,7 +153,7 @@ class Path:
       ``|phi_ref| < pi/2``, and the path is periodic;
     * Assumption 4 (input admissibility): flown at the nominal speed ``s`` of
       ``kite`` in ``wind``, the required turn rate ``|d gamma_ref/dt|`` stays
-      within ``kite.max_turn_rate`` and the speed is positive.
+      within ``max_turn_rate`` and the speed is positive.
 
     A violation raises :class:`~kitempfc.errors.PathAssumptionError` naming
     the assumption and the ``tau`` where it fails.
@@ -168,6 +167,9 @@ class Path:
         Kite used for the Assumption 4 check (default :class:`KiteParameters`).
     wind : (float, float)
         Wind vector [m/s] for the Assumption 4 check. Default ``(10, 0)``.
+    max_turn_rate : float
+        Steering limit :math:`u_\\gamma^{max}` [rad/s] for the Assumption 4 check, > 0.
+        Default 20 (the paper's eq. 12, :attr:`kitempfc.MPFCConfig.u_gamma_max`).
     check_admissibility : bool
         Set ``False`` to skip Assumption 4 (e.g. for a path only plotted).
     """
@@ -179,6 +181,7 @@ class Path:
         *,
         kite: KiteParameters | None = None,
         wind: tuple[float, float] = (10.0, 0.0),
+        max_turn_rate: float = 20.0,
         check_admissibility: bool = True,
     ) -> None:
         self.family = family
@@ -194,10 +197,11 @@ class Path:
         self.parameter_vector = np.array([self.parameters[n] for n in family.parameter_names], dtype=float)
         self.kite = kite if kite is not None else KiteParameters()
         self.wind = (float(wind[0]), float(wind[1]))
+        self.max_turn_rate = v.positive("max_turn_rate u_gamma_max", max_turn_rate, unit="rad/s")
         self._check_regular_and_inside()
         self._build_unwrapping()
         if check_admissibility:
-            self.check_admissibility(self.kite, self.wind)
+            self.check_admissibility(self.kite, self.wind, max_turn_rate=self.max_turn_rate)
 
     # ------------------------------------------------------------------ basic
     @property
@@ -217,7 +221,7 @@ class Path:
             if key not in params:
                 raise ConfigurationError(f"path {self.name!r} has no parameter {key!r}; it has {tuple(params)}")
             params[key] = val
-        return Path(self.family, params, kite=self.kite, wind=self.wind)
+        return Path(self.family, params, kite=self.kite, wind=self.wind, max_turn_rate=self.max_turn_rate)
 
     def __repr__(self) -> str:
         ps = ", ".join(f"{k}={val:.6g}" for k, val in self.parameters.items())
@@ -387,8 +391,10 @@ class Path:
         wind: tuple[float, float] = (10.0, 0.0),
         reel_rate: float = 0.0,
         tether_length: float | None = None,
+        *,
+        max_turn_rate: float | None = None,
     ) -> None:
-        """Check Assumption 4 for ``kite`` flying the path in ``wind``.
+        """Check Assumption 4 for ``kite`` flying the path in ``wind`` with turn rates up to ``max_turn_rate``.
 
         The path is flown on the reference (zero error) at the model speed
         ``s(q_ref(tau))``; the virtual point then moves at
@@ -399,8 +405,9 @@ class Path:
         ------
         PathAssumptionError
             If the speed is not positive or the turn rate exceeds
-            ``kite.max_turn_rate`` somewhere.
+            ``max_turn_rate`` [rad/s] (default: the path's) somewhere.
         """
+        limit = self.max_turn_rate if max_turn_rate is None else v.positive("max_turn_rate", max_turn_rate)
         length = kite.tether_length if tether_length is None else tether_length
         t = self._check_grid()
         q, m = self._raw(t)
@@ -416,36 +423,14 @@ class Path:
         metric_speed = np.hypot(m[:, 0], m[:, 1] * np.cos(q[:, 0]))
         rate = np.abs(m[:, 2]) * s / metric_speed
         k = int(np.argmax(rate))
-        if rate[k] > kite.max_turn_rate:
+        if rate[k] > limit:
             raise PathAssumptionError(
                 f"path {self.name!r} violates Assumption 4 (input admissibility): at tau = {t[k]:.6g} "
                 f"the required turn rate is {rate[k]:.4g} rad/s, more than u_gamma_max = "
-                f"{kite.max_turn_rate:g} rad/s at the nominal speed {s[k]:.3g} rad/s",
+                f"{limit:g} rad/s at the nominal speed {s[k]:.3g} rad/s",
                 assumption=4,
                 tau=float(t[k]),
             )
-
-    def required_turn_rate(
-        self, kite: KiteParameters | None = None, wind: tuple[float, float] = (10.0, 0.0)
-    ) -> PathSample:
-        """Turn rate needed to fly one period at the nominal speed (for plots).
-
-        Returns a :class:`PathSample` whose ``m[:, 2]`` column holds the turn
-        rate [rad/s].
-        """
-        kp = kite if kite is not None else self.kite
-        t = self._check_grid()
-        q, m = self._raw(t)
-        s = speed(q.T, np.asarray(wind, dtype=float), kp.glide_ratio, kp.tether_length, 0.0)
-        rate = m[:, 2] * s / np.hypot(m[:, 0], m[:, 1] * np.cos(q[:, 0]))
-        out = m.copy()
-        out[:, 2] = rate
-        return PathSample(tau=t, q=q, m=out)
-
-
-def heading_error(gamma: Any, gamma_ref: Any) -> Any:
-    """Heading error ``gamma - gamma_ref`` as an angle in ``(-pi, pi]``."""
-    return wrap_angle(gamma - gamma_ref)
 
 
 def path_error(q: ArrayLike, q_ref: ArrayLike) -> NDArray[np.float64]:
@@ -486,7 +471,7 @@ def lemniscate(h: float = math.pi / 6, a: float = 0.2, **kwargs: Any) -> Path:
     a : float
         Size parameter [rad]. Paper: 0.2.
     **kwargs
-        Passed to :class:`Path` (``kite``, ``wind``, ``check_admissibility``).
+        Passed to :class:`Path` (``kite``, ``wind``, ``max_turn_rate``, ``check_admissibility``).
     """
     return Path(_LEMNISCATE, {"h": h, "a": a}, **kwargs)
 

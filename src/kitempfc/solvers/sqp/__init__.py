@@ -2,7 +2,7 @@
 
 from .backend import SQPBackend
 from .condensing import CondensedQP, gauss_newton_residual
-from .options import SQPOptions
+from .options import RTIOptions, SQPOptions
 from .rti import RTIBackend
 
-__all__ = ["CondensedQP", "RTIBackend", "SQPBackend", "SQPOptions", "gauss_newton_residual"]
+__all__ = ["CondensedQP", "RTIBackend", "RTIOptions", "SQPBackend", "SQPOptions", "gauss_newton_residual"]

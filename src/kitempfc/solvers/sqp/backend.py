@@ -9,25 +9,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import SolverError
+from ...errors import ConfigurationError
 from ...ocp import OCP
 from ..base import BackendResult
-from ..ipopt import IpoptBackend
-from .condensing import COLD_SQP_EXACT_ITER, COLD_SQP_GN_ITER, CondensedQP
+from ..ipopt import IpoptBackend, IpoptOptions
+from .condensing import CondensedQP
 from .options import SQPOptions
 
 __all__ = ["SQPBackend"]
 
-_STALL_ITER = 10  # Gauss-Newton iterations after which a far-from-converged run is handed over
-_STALL_KKT = 1e-3
-
 
 class SQPBackend:
-    """Full-step SQP on the condensed QP, compiled, converged to a KKT tolerance (``solver="sqp"``).
+    """Full-step SQP on the condensed QP, compiled, converged to a KKT tolerance (``solver=SQPOptions()``).
 
-    See :mod:`kitempfc.solvers.sqp.condensing`. Options (``MPFCConfig.solver_options``) are the
-    fields of :class:`~kitempfc.solvers.sqp.condensing.SQPOptions`. When the SQP does not reach
-    ``tol`` within ``max_iter`` iterations (or a QP fails) from a warm start,
+    See :mod:`kitempfc.solvers.sqp.condensing` and :class:`~kitempfc.solvers.sqp.options.SQPOptions`.
+    When the SQP does not reach ``tol`` within ``max_iter`` iterations (or a QP fails) from a warm start,
     the SQP is restarted from the same guess with the exact Hessian
     (``second_stage="exact"``, status ``"exact-hessian:Solve_Succeeded"``);
     if that does not converge either, the solve is repeated by IPOPT
@@ -36,15 +32,18 @@ class SQPBackend:
     Parameters
     ----------
     ocp : OCP
+    options : SQPOptions, optional
+        Default :class:`SQPOptions` ().
     condensed : CondensedQP, optional
         Share the compiled functions of another back end (RTI).
     second_stage : bool
-        Allow the exact-Hessian second stage (if ``solver_options`` ask for it, the default).
+        Allow the exact-Hessian second stage (if ``options.second_stage`` asks for it, the default).
 
     Attributes
     ----------
     n_fallbacks : int
-        Number of solves handed to IPOPT so far.
+        Number of solves handed to IPOPT so far (the IPOPT back end, on the same
+        transcription, is built at the first of them).
     n_second_stage : int
         Number of warm-started solves that needed the exact-Hessian second stage
         (status ``"exact-hessian:Solve_Succeeded"`` when it converged).
@@ -52,11 +51,19 @@ class SQPBackend:
 
     name = "sqp"
 
-    def __init__(self, ocp: OCP, *, condensed: Any = None, second_stage: bool = True) -> None:
-
+    def __init__(
+        self,
+        ocp: OCP,
+        options: SQPOptions | None = None,
+        *,
+        condensed: CondensedQP | None = None,
+        second_stage: bool = True,
+    ) -> None:
         self.ocp = ocp
-        self.options = SQPOptions.from_mapping(ocp.config.solver_options, self.name)
-        self._cold_sqp_iter = (COLD_SQP_GN_ITER, COLD_SQP_EXACT_ITER)
+        self.options = options if options is not None else SQPOptions()
+        if not isinstance(self.options, SQPOptions):
+            raise ConfigurationError(f"SQPBackend needs SQPOptions, got {type(self.options).__name__}")
+        self._cold_sqp_iter = (self.options.cold_gn_iter, self.options.cold_exact_iter)
         if condensed is None:
             condensed = CondensedQP(
                 ocp,
@@ -64,6 +71,7 @@ class SQPBackend:
                 regularization=self.options.regularization,
                 compile=self.options.compile,
                 c_loop=self.options.c_loop,
+                qp_primal_tol=self.options.qp_primal_tol,
             )
         elif condensed.hessian != self.options.hessian:
             self.options = replace(self.options, hessian=condensed.hessian)
@@ -72,13 +80,14 @@ class SQPBackend:
         self._second: Any = None
         if second_stage and self.options.second_stage == "exact" and self.options.hessian == "gauss-newton":
             self._second = CondensedQP(
-                ocp, "exact", regularization=self.options.regularization, compile=self.options.compile
+                ocp,
+                "exact",
+                regularization=self.options.regularization,
+                compile=self.options.compile,
+                qp_primal_tol=self.options.qp_primal_tol,
             )
         self.n_second_stage = 0
-        self._ipopt: IpoptBackend | None = None
-        if self.options.fallback == "ipopt":  # built now, so that a fallback solve is not slowed by the build
-            cfg = ocp.config
-            self._ipopt = IpoptBackend(OCP(cfg.replace(solver="ipopt", solver_options={}), ocp.family))
+        self._ipopt: IpoptBackend | None = None  # the fallback, built on first need
         self.n_fallbacks = 0
         self.last_kkt = math.nan
         self._nu = 0.0
@@ -116,8 +125,9 @@ class SQPBackend:
                 status=reason,
                 iterations=iterations,
             )
-        if self._ipopt is None:  # pragma: no cover - built in __init__ when fallback == "ipopt"
-            raise SolverError("IPOPT fallback requested but not built")
+        if self._ipopt is None:
+            # the same transcription, IPOPT's defaults, the SQP's compile mode
+            self._ipopt = IpoptBackend(self.ocp, IpoptOptions(compile=self.options.compile))
         self.n_fallbacks += 1
         if self._best_err < 1e-2 and self._use_duals:
             # the SQP got close: IPOPT warm started from its best iterate needs few iterations
@@ -153,7 +163,7 @@ class SQPBackend:
         cold_sqp = not warm and opts.cold_solver == "sqp" and self._second is not None
         max_iter = opts.max_iter if warm else (self._cold_sqp_iter[0] if cold_sqp else opts.cold_max_iter)
         # with a second stage to go to, a Gauss-Newton run that is still far from converged after
-        # _STALL_ITER iterations (KKT residual > _STALL_KKT; the steps Gauss-Newton finishes are at
+        # stall_iter iterations (KKT residual > stall_kkt; the steps Gauss-Newton finishes are at
         # ~1e-5 there, linear rate ~0.3) hands over early instead of using all max_iter iterations
         stall = self._second is not None and warm
         state, it = self._iterate(
@@ -212,7 +222,7 @@ class SQPBackend:
         """SQP iterations on the condensed QP ``qp``; returns ``(state, iterations)``.
 
         ``state`` is ``"converged"``, ``"max-iter"``, ``"stalled"`` (``stall_check``: KKT residual
-        still above ``_STALL_KKT`` after ``_STALL_ITER`` iterations) or ``"qp-failed"``.
+        still above ``options.stall_kkt`` after ``options.stall_iter`` iterations) or ``"qp-failed"``.
 
         On return ``qp.w``, ``qp.lam_x``, ``qp.lam_g`` hold the last iterate; the best
         near-converged iterate (KKT residual < 1e-2) is kept for the IPOPT fallback.
@@ -236,8 +246,8 @@ class SQPBackend:
                 tol=self.options.tol,
                 max_iter=max_iter,
                 stall_check=stall_check,
-                stall_iter=_STALL_ITER,
-                stall_kkt=_STALL_KKT,
+                stall_iter=self.options.stall_iter,
+                stall_kkt=self.options.stall_kkt,
                 line_search=line_search,
                 best_err=self._best_err,
                 # a cold start has no previous working set worth trying; without the hot start its
@@ -271,7 +281,7 @@ class SQPBackend:
                 np.copyto(self._best_lam_g, qp.lam_g)
             if it == max_iter or not math.isfinite(err):
                 break
-            if stall_check and it == _STALL_ITER and err > _STALL_KKT:
+            if stall_check and it == self.options.stall_iter and err > self.options.stall_kkt:
                 self.last_kkt = err
                 return "stalled", it
             if exact:

@@ -60,10 +60,6 @@ from .options import Hessian
 
 __all__ = ["CondensedQP", "gauss_newton_residual"]
 
-_DAQP_PRIMAL_TOL = 1e-10  # see CondensedQP: DAQP normalises the rows before checking feasibility
-#: Iterations of the cold start with ``cold_solver="sqp"`` (Gauss–Newton, then exact Hessian).
-COLD_SQP_GN_ITER = 50
-COLD_SQP_EXACT_ITER = 40
 _BIG = 1e20  # stand-in for infinite bounds in the complementarity measure (the QP gets the true inf)
 
 
@@ -86,7 +82,7 @@ def gauss_newton_residual(ocp: OCP) -> Any:
         e = ocp.f_error(w[ocp.x_index[k]], p)[0]
         parts += [sq * e, sr * w[ocp.u_index[k]]]
     if cfg.terminal_penalty:
-        parts.append(ca.DM(np.sqrt(np.asarray(cfg.Q_e))) * ocp.f_error(w[ocp.x_index[N]], p)[0])
+        parts.append(ca.DM(np.sqrt(np.asarray(cfg.Q_f))) * ocp.f_error(w[ocp.x_index[N]], p)[0])
     return ca.vertcat(*parts)
 
 
@@ -141,6 +137,7 @@ class CondensedQP:
         sensitivities: bool = False,
         compile: CompileMode = "auto",
         c_loop: bool = True,
+        qp_primal_tol: float = 1e-10,
     ) -> None:
         ocp = _sx_ocp(ocp)
         self.ocp = ocp
@@ -349,11 +346,8 @@ class CondensedQP:
             "kmpfc_qp",
             "daqp",
             {"h": ca.Sparsity.dense(n_u, n_u), "a": ca.Sparsity.dense(n_A, n_u)},
-            # DAQP checks primal feasibility on *normalised* rows (default primal_tol 1e-6); the terminal
-            # rows (6d), (6e) have norms up to ~1e2, so a QP "solution" could leave them violated by
-            # ~1e-5 and the SQP stalled there (the cause of most former IPOPT fallbacks). 1e-10 keeps
-            # the unnormalised violation far below the KKT tolerance.
-            {"error_on_fail": False, "daqp": {"primal_tol": _DAQP_PRIMAL_TOL}},
+            # DAQP checks primal feasibility on *normalised* rows (see SQPOptions.qp_primal_tol)
+            {"error_on_fail": False, "daqp": {"primal_tol": qp_primal_tol}},
         )
         # The Gauss-Newton SQP loop itself is compiled too (kitempfc.solvers.sqp.cloop), together with the
         # generated DAQP QP it calls, when the CasADi wheel provides DAQP's headers and library.

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 from ..._build.codegen import COMPILE_MODES, CompileMode
 from ...errors import ConfigurationError
 
-__all__ = ["HESSIANS", "Hessian", "SQPOptions"]
+__all__ = ["HESSIANS", "Hessian", "RTIOptions", "SQPOptions"]
 
 Hessian = Literal["exact", "gauss-newton", "gauss-newton-terminal"]
 HESSIANS = ("exact", "gauss-newton", "gauss-newton-terminal")
@@ -18,7 +18,7 @@ HESSIANS = ("exact", "gauss-newton", "gauss-newton-terminal")
 
 @dataclass(frozen=True)
 class SQPOptions:
-    """Options of the ``"sqp"`` and ``"rti"`` back ends (``MPFCConfig.solver_options``).
+    """Options of the converged SQP back end (``MPFController(..., solver=SQPOptions(...))``).
 
     Parameters
     ----------
@@ -58,8 +58,8 @@ class SQPOptions:
     cold_solver : {"sqp", "ipopt"}
         How a *cold* start (first step, after ``reset()``; one solve per cold-start guess)
         is finished when Gauss–Newton alone does not converge. ``"sqp"`` (default): up to
-        ``COLD_SQP_GN_ITER`` (50) Gauss–Newton iterations, then up to ``COLD_SQP_EXACT_ITER``
-        (40) exact-Hessian iterations from the last Gauss–Newton iterate (from the guess if
+        ``cold_gn_iter`` Gauss–Newton iterations, then up to ``cold_exact_iter``
+        exact-Hessian iterations from the last Gauss–Newton iterate (from the guess if
         that fails), IPOPT only if all fail. ``"ipopt"``: ``cold_max_iter`` Gauss–Newton
         iterations, then IPOPT from the guess (also what ``"sqp"`` does without an
         exact-Hessian stage: ``second_stage="none"``, or the RTI back end's
@@ -75,6 +75,18 @@ class SQPOptions:
         In the C loop, first solve each QP with the working set of the previous QP as
         equalities and accept the result if it is primal and dual feasible (then it is the
         QP's solution); DAQP otherwise (default on). Same solutions as DAQP up to rounding.
+    stall_iter, stall_kkt : int, float
+        With a second stage to go to, a warm-started Gauss–Newton run whose KKT residual is
+        still above ``stall_kkt`` (> 0) after ``stall_iter`` (>= 1) iterations hands over to
+        it early instead of using all ``max_iter``. Defaults 10 and 1e-3 (the steps that
+        Gauss–Newton finishes are far below 1e-3 by then: its linear rate is about 0.3).
+    cold_gn_iter, cold_exact_iter : int
+        Iterations of a cold start with ``cold_solver="sqp"``: Gauss–Newton, then exact
+        Hessian (>= 1). Defaults 50 and 40.
+    qp_primal_tol : float
+        DAQP's primal feasibility tolerance (> 0). DAQP checks it on *normalised* rows; the
+        terminal rows (6d), (6e) have norms up to ~1e2, so its default (1e-6) could leave them
+        violated by ~1e-5 and stall the SQP there. Default 1e-10.
     """
 
     hessian: Hessian = "gauss-newton"
@@ -90,13 +102,18 @@ class SQPOptions:
     cold_solver: Literal["sqp", "ipopt"] = "sqp"
     c_loop: bool = True
     qp_hot_start: bool = True
+    stall_iter: int = 10
+    stall_kkt: float = 1e-3
+    cold_gn_iter: int = 50
+    cold_exact_iter: int = 40
+    qp_primal_tol: float = 1e-10
 
     def __post_init__(self) -> None:
         if self.hessian not in HESSIANS:
             raise ConfigurationError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise ConfigurationError(f"tol must be a finite number > 0, got {self.tol!r}")
-        for name in ("max_iter", "cold_max_iter", "second_max_iter"):
+        for name in ("max_iter", "cold_max_iter", "second_max_iter", "stall_iter", "cold_gn_iter", "cold_exact_iter"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
@@ -113,15 +130,51 @@ class SQPOptions:
             raise ConfigurationError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
         if not (isinstance(self.regularization, (int, float)) and self.regularization >= 0):
             raise ConfigurationError(f"regularization must be >= 0, got {self.regularization!r}")
+        for name in ("stall_kkt", "qp_primal_tol"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.line_search not in (True, False) or not isinstance(self.line_search, bool):
+            raise ConfigurationError(f"line_search must be True or False, got {self.line_search!r}")
 
-    @classmethod
-    def from_mapping(cls, options: Mapping[str, Any] | None, solver: str) -> SQPOptions:
-        """Build from ``MPFCConfig.solver_options``; unknown keys raise :class:`ConfigurationError`."""
-        opts = dict(options or {})
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(opts) - set(allowed))
-        if unknown:
+    def replace(self, **changes: Any) -> SQPOptions:
+        """Return a copy with some fields changed (validated again)."""
+        return _replace(self, changes)
+
+
+@dataclass(frozen=True)
+class RTIOptions:
+    """Options of the real-time-iteration back end (``MPFController(..., solver=RTIOptions(...))``).
+
+    Parameters
+    ----------
+    sqp : SQPOptions
+        Options of the condensed QP (``regularization``, ``compile``, ``qp_primal_tol``; the
+        Hessian must be Gauss–Newton) and of the converged Gauss–Newton SQP that RTI runs
+        at a cold start and after a path switch (``tol``, ``max_iter``, ``cold_max_iter``,
+        ``fallback``, ``line_search``, ...). That SQP has no exact-Hessian stage, so
+        ``second_stage`` and ``cold_solver="sqp"`` do not apply: a cold start is finished by
+        IPOPT after ``cold_max_iter`` Gauss–Newton iterations.
+    """
+
+    sqp: SQPOptions = field(default_factory=SQPOptions)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sqp, SQPOptions):
+            raise ConfigurationError(f"RTIOptions.sqp must be an SQPOptions, got {type(self.sqp).__name__}")
+        if self.sqp.hessian != "gauss-newton":
             raise ConfigurationError(
-                f"unknown solver_options {unknown} for solver {solver!r}; allowed: {', '.join(allowed)}"
+                f"the real-time iteration supports hessian='gauss-newton' only, got {self.sqp.hessian!r}"
             )
-        return cls(**opts)
+
+    def replace(self, **changes: Any) -> RTIOptions:
+        """Return a copy with some fields changed (validated again)."""
+        return _replace(self, changes)
+
+
+def _replace(obj: Any, changes: dict[str, Any]) -> Any:
+    names = [f.name for f in fields(obj)]
+    unknown = sorted(set(changes) - set(names))
+    if unknown:
+        raise ConfigurationError(f"{type(obj).__name__} has no option(s) {unknown}; options: {', '.join(names)}")
+    return dataclasses.replace(obj, **changes)

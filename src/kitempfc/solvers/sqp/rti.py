@@ -15,13 +15,13 @@ from ...ocp import NU, NX, OCP
 from ..base import BackendResult
 from .backend import SQPBackend
 from .condensing import CondensedQP
-from .options import SQPOptions
+from .options import RTIOptions
 
 __all__ = ["RTIBackend"]
 
 
 class RTIBackend:
-    """Real-time iteration: one Gauss–Newton SQP iteration per sample (``solver="rti"``).
+    """Real-time iteration: one Gauss–Newton SQP iteration per sample (``solver=RTIOptions()``).
 
     Each :meth:`solve` is split into
 
@@ -41,29 +41,35 @@ class RTIBackend:
     (``status="rti-reinit:..."`` after a switch), so the iteration restarts
     from a KKT point; such a step counts entirely as feedback time. Times of the
     last call: :attr:`feedback_time`, :attr:`preparation_time` [s].
+
+    Parameters
+    ----------
+    ocp : OCP
+    options : RTIOptions, optional
     """
 
     name = "rti"
 
-    def __init__(self, ocp: OCP) -> None:
-
+    def __init__(self, ocp: OCP, options: RTIOptions | None = None) -> None:
         self.ocp = ocp
-        opts = dict(ocp.config.solver_options or {})
-        self.options = SQPOptions.from_mapping(opts, self.name)
-        if self.options.hessian != "gauss-newton":
-            raise ConfigurationError(f"solver 'rti' supports hessian='gauss-newton' only, got {self.options.hessian!r}")
+        rti = options if options is not None else RTIOptions()
+        if not isinstance(rti, RTIOptions):
+            raise ConfigurationError(f"RTIBackend needs RTIOptions, got {type(rti).__name__}")
+        self.rti_options = rti
+        self.options = rti.sqp
         self.qp = CondensedQP(
             ocp,
             "gauss-newton",
             regularization=self.options.regularization,
             sensitivities=True,
             compile=self.options.compile,
+            qp_primal_tol=self.options.qp_primal_tol,
         )
         # converged GN-SQP on the same compiled functions, for cold starts and path switches. Without
         # the exact-Hessian second stage: after the path switches of the pumping cycle it converged to
         # another local minimum than IPOPT, and RTI tracked the new path worse from there (RMS error of
         # the run +35 %, docs/performance.md); these steps are rare and not real-time iterations.
-        self._init = SQPBackend(ocp, condensed=self.qp, second_stage=False)
+        self._init = SQPBackend(ocp, self.options, condensed=self.qp, second_stage=False)
         q, o = self.qp, self.qp.o
         po = q.prep.outputs
         n_p = ocp.layout.size
