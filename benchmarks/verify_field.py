@@ -4,9 +4,9 @@ At random points ``(q, tau)`` the closed form (:func:`kitempfc.control.field.con
 is compared with
 
 * IPOPT (CasADi) solving (11) directly from several starting points on the
-  ellipse ``w^T H w = s^2`` (:func:`kitempfc.control.field.reference_solution`);
+  ellipse ``w^T H w = s^2`` (:func:`kitempfc.experiments.field_check.reference_solution`);
 * a brute-force scan of the feasible part of the ellipse
-  (:func:`kitempfc.control.field.ellipse_scan`), an upper bound of the minimum that
+  (:func:`kitempfc.experiments.field_check.ellipse_scan`), an upper bound of the minimum that
   does not depend on any solver.
 
 Checks (tolerances relative to ``max(1, |.|)``):
@@ -20,7 +20,7 @@ Checks (tolerances relative to ``max(1, |.|)``):
 4. on the path (``e = 0``) ``v`` is parallel to the tangent ``m`` (and points
    forward).
 
-Sampling, per stratum: ``uniform`` in ``Q x [0, 2 pi)`` (the brief), ``near``
+Sampling, per stratum: ``uniform`` in ``Q x [0, 2 pi)`` (the whole state space), ``near``
 the path (position error ~0.05 rad, heading ~0.3 rad) and ``on-path``.
 
 Usage::
@@ -44,7 +44,8 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from kitempfc.control.field import convergence_field, ellipse_scan, field_problem, reference_solution
+from kitempfc.control.field import convergence_field, field_problem
+from kitempfc.experiments.field_check import ellipse_scan, reference_solution
 from kitempfc.system.model import KiteParameters, speed
 from kitempfc.system.paths import Path, lemniscate, path_error
 

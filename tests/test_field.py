@@ -16,12 +16,11 @@ from kitempfc.control.field import (
     convergence_field,
     field_problem,
     metric,
-    printed_proposition8,
-    reference_solution,
     solve_field_problem,
 )
 from kitempfc.control.field_controller import FieldController
 from kitempfc.errors import ConfigurationError, StateError
+from kitempfc.experiments.field_check import printed_proposition8, reference_solution
 from kitempfc.sim.simulate import Phase, simulate
 from kitempfc.system.model import dynamics, speed
 from kitempfc.system.paths import path_error
