@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from kitempfc.control.mpfc import MPFController
+from kitempfc.control.warmstart import InitialGuess, Plan, WarmStart
 from kitempfc.sim import scenarios
 from kitempfc.sim.simulate import simulate
 from kitempfc.solvers import SQPOptions
@@ -51,48 +52,51 @@ def _active_sets(duration: float) -> None:
         print(f"| {rows} | {bounds} | {n} |")
 
 
-def _tail_variant(name: str) -> Callable[..., Any]:
-    base = MPFController._initial_guess
+def _tail_variant(name: str, sc: scenarios.Scenario) -> Callable[..., Any]:
+    base = WarmStart.shifted
+    path, kite = sc.phases[0].path, sc.kite
 
-    def guess(self: MPFController, x0: Any, p: Any, s0: float) -> Any:
-        w, lam_x, lam_g = base(self, x0, p, s0)
-        if lam_x is None or name == "repeat last input (default)":
-            return w, lam_x, lam_g
-        N = self.config.horizon
+    def shifted(self: WarmStart, plan: Plan, x0: Any, p: Any) -> InitialGuess:
+        guess = base(self, plan, x0, p)
+        if name == "repeat last input (default)":
+            return guess
+        w = guess.w
+        cfg = self.ocp.config
+        N = cfg.horizon
         xi, ui = self.ocp.x_index, self.ocp.u_index
         if name == "feed-forward":
             x = w[xi[N - 1]]
-            m = self.path.sample(np.array([x[3]])).m[0]
-            s = model.speed(tuple(x[:3]), (10.0, 0.0), self.kite.glide_ratio, self.kite.tether_length, 0.0)
+            m = path.sample(np.array([x[3]])).m[0]
+            s = model.speed(tuple(x[:3]), (10.0, 0.0), kite.glide_ratio, kite.tether_length, 0.0)
             u_tau = s / max(math.hypot(m[0], m[1] * math.cos(x[0])), 1e-9)
-            gmax = self.config.u_gamma_max
+            gmax = cfg.u_gamma_max
             w[ui[N - 1]] = [u_tau, min(max(m[2] * u_tau, -gmax), gmax)]
         else:  # linear extrapolation
             w[ui[N - 1]] = 2 * w[ui[N - 2]] - w[ui[N - 3]]
-        fd = self._f_discrete
+        fd = self._fd
         fd.inputs[0][:] = w[xi[N - 1]]
         fd.inputs[1][:] = w[ui[N - 1]]
         fd.inputs[2][:] = p
         fd.eval()
         w[xi[N]] = fd.outputs[0]
-        return w, lam_x, lam_g
+        return guess
 
-    return guess
+    return shifted
 
 
 def _tails(duration: float) -> None:
     sc = scenarios.get_scenario("nominal")
     print("\n| new last input of the warm start | iterations mean | median | RMS error [rad] |\n|---|---|---|---|")
-    original = MPFController._initial_guess
+    original = WarmStart.shifted
     try:
         for name in ("repeat last input (default)", "feed-forward", "linear extrapolation"):
-            MPFController._initial_guess = _tail_variant(name)  # type: ignore[method-assign]
+            WarmStart.shifted = _tail_variant(name, sc)  # type: ignore[method-assign]
             res = sc.run(duration=duration)
             it = np.asarray(res.iterations[1:])
             rms = float(np.sqrt(np.mean(np.sum(res.e**2, axis=1))))
             print(f"| {name} | {it.mean():.2f} | {np.median(it):.0f} | {rms:.6f} |")
     finally:
-        MPFController._initial_guess = original  # type: ignore[method-assign]
+        WarmStart.shifted = original  # type: ignore[method-assign]
 
 
 def main() -> None:

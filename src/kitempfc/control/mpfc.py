@@ -22,7 +22,8 @@ Choices documented in ``docs/ocp.md``:
   the virtual point standing still) and ``reference`` (kite guessed on the path
   ahead). The reported solve time and iterations are the totals.
 * **Warm start.** The previous primal and dual solution shifted by one stage,
-  the last stage repeated (state propagated with the last input).
+  the last stage repeated (state propagated with the last input);
+  :mod:`kitempfc.control.warmstart` builds the guesses.
 * **Failures.** A solve that does not converge is reported in the
   :class:`StepResult` (``success=False``, the solver status). The applied
   input then comes from the last accepted plan, shifted by the number of
@@ -45,15 +46,15 @@ from numpy.typing import ArrayLike, NDArray
 from .. import _validate as v
 from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError, StateError
-from ..ocp import NU, NX, OCP, MPFCConfig
+from ..ocp import NU, OCP, MPFCConfig
 from ..solvers import BackendResult, RTIBackend, SolverOptions, SQPOptions, make_backend
 from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
 from .types import FallbackPolicy, StepResult
+from .warmstart import Plan, WarmStart
 
 __all__ = ["MPFController"]
 
-_TWO_PI = 2.0 * math.pi
 
 
 def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
@@ -76,14 +77,15 @@ def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
     return float(qv[0]), float(qv[1]), float(qv[2])
 
 
-@dataclass
-class _Plan:
-    X: NDArray[np.float64]
-    U: NDArray[np.float64]
-    lam_x: NDArray[np.float64]
-    lam_g: NDArray[np.float64]
-    age: int = 0
-    w: NDArray[np.float64] | None = None  # the flat iterate X, U came from
+@dataclass(frozen=True)
+class _Measurement:
+    """The validated inputs of one step: ``q`` (3,) [rad], wind (2,) [m/s], ``L`` [m], ``z`` [m/s], ``s`` [rad/s]."""
+
+    q: NDArray[np.float64]
+    wind: NDArray[np.float64]
+    L: float
+    z: float
+    s: float
 
 
 class MPFController:
@@ -141,13 +143,15 @@ class MPFController:
         self._f_terminal = BufferedFunction(self.ocp.f_terminal)
         self._f_error = BufferedFunction(self.ocp.f_error)
         self._f_discrete = BufferedFunction(self.ocp.f_discrete)
-        self._build_shift_indices()
+        self._warm = WarmStart(self.ocp, self._f_discrete)
+        self._x_index = self.ocp.x_index
+        self._u_index = self.ocp.u_index
         # RTI: when its prepared QP is valid, the back end ignores the guess, so none is built
         self._rti = self.backend if isinstance(self.backend, RTIBackend) else None
         self.fallback_policy = fallback
         self._Qf = np.asarray(self.config.Q_f)
         self._tau: float | None = None
-        self._plan: _Plan | None = None
+        self._plan: Plan | None = None
 
     # ------------------------------------------------------------- properties
     @property
@@ -213,6 +217,58 @@ class MPFController:
         -------
         StepResult
         """
+        m = self._measure(q, wind, tether_length, reel_rate, speed_estimate)
+        if self._tau is None:
+            self._tau = self.initial_tau(m.q)
+        tau0 = self._tau
+        x0 = np.array([m.q[0], m.q[1], m.q[2], tau0])
+        p = self.ocp.parameters(x0, m.wind, self.kite.glide_ratio, m.L, m.z, m.s, self._path.parameter_vector)
+
+        t_start = time.perf_counter()
+        sol = self._solve(x0, p, m.s)
+        solve_time = time.perf_counter() - t_start
+        w = sol.w
+        X = w[self._x_index]
+        U = w[self._u_index]
+        c6d, c6e = self._terminal_values(X, U, p) if np.isfinite(w).all() else (math.nan, math.nan)
+        fallback = ""
+        if sol.success:
+            u = U[0].copy()
+            self._plan = Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
+        else:
+            u, fallback = self._fallback_input(m.q, tau0, m.wind, m.L, m.z, m.s)
+        u = self._clip(u)
+        fe = self._f_error
+        fe.inputs[0][:] = x0
+        fe.inputs[1][:] = p
+        fe.eval()
+        e0 = fe.outputs[0].copy()
+        self._tau = tau0 + self.config.dt * float(u[0])
+        return StepResult(
+            u=u,
+            tau=tau0,
+            error=e0,
+            x_pred=X,
+            u_pred=U,
+            success=sol.success,
+            status=sol.status,
+            iterations=sol.iterations,
+            solve_time=solve_time,
+            cost=sol.cost,
+            terminal_6d=c6d,
+            terminal_6e=c6e,
+            fallback=fallback,
+        )
+
+    def _measure(
+        self,
+        q: ArrayLike,
+        wind: ArrayLike,
+        tether_length: float | None,
+        reel_rate: float,
+        speed_estimate: float | None,
+    ) -> _Measurement:
+        """Validate the step's inputs (scalar fast paths; the documented errors otherwise)."""
         th, ph, ga = _measured_state(q, "measured state q")
         ga = wrap_angle(ga)
         wa: Any = wind
@@ -228,75 +284,35 @@ class MPFController:
             wx, wy = (float(c) for c in v.vector("wind", wind, 2))
         L = self.kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
         z = v.finite("reel_rate", reel_rate, unit="m/s")
-        E = self.kite.glide_ratio
         if speed_estimate is None:
-            s0 = speed((th, ph, ga), (wx, wy), E, L, z)
+            s0 = speed((th, ph, ga), (wx, wy), self.kite.glide_ratio, L, z)
         else:
             s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
-        qv = np.array([th, ph, ga])
-        wv = np.array([wx, wy])
-        if self._tau is None:
-            self._tau = self.initial_tau(qv)
-        tau0 = self._tau
-        x0 = np.array([th, ph, ga, tau0])
-        p = self.ocp.parameters(x0, wv, E, L, z, s0, self._path.parameter_vector)
+        return _Measurement(np.array([th, ph, ga]), np.array([wx, wy]), L, z, s0)
 
-        t_start = time.perf_counter()
+    def _solve(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
+        """Warm-started solve from the shifted plan, the prepared real-time iteration, or the multi-start."""
         plan = self._plan
-        if self.config.warm_start and plan is not None:
-            rti = self._rti
-            if rti is not None and plan.w is not None and rti.ready(p):
-                # the real-time iteration uses its own prepared (shifted) iterate and ignores the guess
-                sol = rti.solve(plan.w, p, plan.lam_x, plan.lam_g)
-            else:
-                w0, lam_x0, lam_g0 = self._initial_guess(x0, p, s0)
-                sol = self.backend.solve(w0, p, lam_x0, lam_g0)
-        else:
-            sol = self._multi_start(x0, p, s0)
-        solve_time = time.perf_counter() - t_start
-        w = sol.w
-        X = w[self._x_index]
-        U = w[self._u_index]
-        success = sol.success
-        if np.isfinite(w).all():
-            ft = self._f_terminal
-            ti = ft.inputs
-            ti[0][:] = X[-1]
-            ti[1][:] = U[-1]
-            ti[2][:] = p
-            ft.eval()
-            c6d, c6e = float(ft.outputs[0][0]), float(ft.outputs[1][0])
-        else:
-            c6d, c6e = math.nan, math.nan
+        if not (self.config.warm_start and plan is not None):
+            return self._multi_start(x0, p, s0)
+        rti = self._rti
+        if rti is not None and plan.w is not None and rti.ready(p):
+            # the real-time iteration uses its own prepared (shifted) iterate and ignores the guess
+            return rti.solve(plan.w, p, plan.lam_x, plan.lam_g)
+        guess = self._warm.shifted(plan, x0, p)
+        return self.backend.solve(guess.w, p, guess.lam_x, guess.lam_g)
 
-        fallback = ""
-        if success:
-            u = U[0].copy()
-            self._plan = _Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
-        else:
-            u, fallback = self._fallback_input(qv, tau0, wv, L, z, s0)
-        u = self._clip(u)
-        fe = self._f_error
-        fe.inputs[0][:] = x0
-        fe.inputs[1][:] = p
-        fe.eval()
-        e0 = fe.outputs[0].copy()
-        self._tau = tau0 + self.config.dt * float(u[0])
-        return StepResult(
-            u=u,
-            tau=tau0,
-            error=e0,
-            x_pred=X,
-            u_pred=U,
-            success=success,
-            status=sol.status,
-            iterations=sol.iterations,
-            solve_time=solve_time,
-            cost=sol.cost,
-            terminal_6d=c6d,
-            terminal_6e=c6e,
-            fallback=fallback,
-        )
+    def _terminal_values(
+        self, X: NDArray[np.float64], U: NDArray[np.float64], p: NDArray[np.float64]
+    ) -> tuple[float, float]:
+        """Left-hand sides of (6d) and (6e) at the predicted ``x_N``, ``u_{N-1}``."""
+        ft = self._f_terminal
+        ti = ft.inputs
+        ti[0][:] = X[-1]
+        ti[1][:] = U[-1]
+        ti[2][:] = p
+        ft.eval()
+        return float(ft.outputs[0][0]), float(ft.outputs[1][0])
 
     # --------------------------------------------------------------- internals
     def _clip(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -331,104 +347,14 @@ class MPFController:
             return plan.U[plan.age].copy(), "shifted-plan"
         return np.array([self._nominal_rate(tau0, s0), 0.0]), "nominal-rate"
 
-    def _build_shift_indices(self) -> None:
-        """Index arrays of the one-stage shift of the flat vectors (fast path of :meth:`_initial_guess`)."""
-        ocp, N = self.ocp, self.config.horizon
-        X = np.minimum(np.arange(N + 1) + 1, N)
-        U = np.minimum(np.arange(N) + 1, N - 1)
-        src = np.empty(ocp.n_w, dtype=np.int64)
-        src[ocp.x_index] = ocp.x_index[X]
-        src[ocp.u_index] = ocp.u_index[U]
-        self._shift_w = src  # w_new = w[src]: stage k <- k+1, last stage repeated
-        blocks = (NX * X[:, None] + np.arange(NX)[None, :]).reshape(-1)
-        self._shift_g = np.concatenate([blocks, np.arange(NX * (N + 1), ocp.n_g)])
-        self._heading_idx = ocp.x_index[:, 2]
-        self._x_index = ocp.x_index
-        self._u_index = ocp.u_index
-        self._x0_idx = ocp.x_index[0]
-        self._xN_idx = ocp.x_index[N]
-        self._xN1_idx = ocp.x_index[N - 1]
-        self._uN1_idx = ocp.u_index[N - 1]
-        self._h0 = int(ocp.x_index[0, 2])
-
-    def _initial_guess(
-        self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
-        N = self.config.horizon
-        plan = self._plan
-        if self.config.warm_start and plan is not None and plan.age == 0:
-            # Fast path of the branch below for the usual one-stage shift (same numbers, ~10x
-            # less Python overhead): index arrays on the flat vectors, one model call for the tail.
-            w_prev = plan.w if plan.w is not None else self.ocp.pack(plan.X, plan.U)
-            w = w_prev[self._shift_w]
-            fd = self._f_discrete
-            fin = fd.inputs
-            fin[0][:] = w[self._xN1_idx]
-            fin[1][:] = w[self._uN1_idx]
-            fin[2][:] = p
-            fd.eval()
-            w[self._xN_idx] = fd.outputs[0]
-            turns = round((float(w[self._h0]) - float(x0[2])) / _TWO_PI)  # round half to even, as np.round
-            if turns:
-                w[self._heading_idx] -= _TWO_PI * turns
-            w[self._x0_idx] = x0
-            lam_x = plan.lam_x[self._shift_w]
-            lam_x[self._x0_idx] = 0.0  # x_0 has no bounds
-            return w, lam_x, plan.lam_g[self._shift_g]
-        if self.config.warm_start and plan is not None:
-            shift = plan.age + 1
-            idx_x = np.minimum(np.arange(N + 1) + shift, N)
-            idx_u = np.minimum(np.arange(N) + shift, N - 1)
-            X = plan.X[idx_x].copy()
-            U = plan.U[idx_u].copy()
-            for k in range(N + 1 - shift, N + 1):  # propagate the repeated tail
-                if k >= 1:
-                    X[k] = self._f_discrete(X[k - 1], U[min(k - 1, N - 1)], p)[0]
-            # keep the heading guess on the same branch as the measurement
-            X[:, 2] -= 2 * np.pi * np.round((X[0, 2] - x0[2]) / (2 * np.pi))
-            X[0] = x0
-            lam_x = self._shift_stagewise(plan.lam_x, shift)
-            lam_g = self._shift_constraints(plan.lam_g, shift)
-            return self.ocp.pack(X, U), lam_x, lam_g
-        return self._cold_guess(self.config.cold_start[0], x0, p, s0), None, None
-
-    def _cold_guess(self, kind: str, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> NDArray[np.float64]:
-        """Cold-start guesses (see the module docstring and docs/ocp.md).
-
-        ``nominal-rate``: straight-flight rollout, virtual point at the nominal rate;
-        ``zero-rate``: the same rollout with the virtual point standing still;
-        ``reference``: the kite guessed on the path ahead of the virtual point.
-        """
-        N = self.config.horizon
-        dt = self.config.dt
-        u_nom = self._nominal_rate(x0[3], s0)
-        X = np.empty((N + 1, NX))
-        X[0] = x0
-        if kind == "reference":
-            taus = x0[3] + u_nom * dt * np.arange(N + 1)
-            ref = self._path.sample(taus).q
-            X[1:, :3] = ref[1:]
-            X[1:, 2] += 2 * np.pi * np.round((x0[2] - ref[0, 2]) / (2 * np.pi))
-            X[:, 3] = taus
-            U = np.column_stack([np.full(N, u_nom), np.diff(X[:, 2]) / dt])
-        else:
-            u_tau = u_nom if kind == "nominal-rate" else 0.0
-            U = np.tile(np.array([u_tau, 0.0]), (N, 1))
-            for k in range(N):
-                X[k + 1] = self._f_discrete(X[k], U[k], p)[0]
-        X[:, 0] = np.clip(X[:, 0], 0.0, self.ocp.ubw[self.ocp.x_index[-1, 0]])
-        lim = self.ocp.ubw[self.ocp.x_index[-1, 1]]
-        X[:, 1] = np.clip(X[:, 1], -lim, lim)
-        U[:, 1] = np.clip(U[:, 1], -self.config.u_gamma_max, self.config.u_gamma_max)
-        return self.ocp.pack(X, U)
-
     def _multi_start(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Solve from every configured cold-start guess; keep the converged one of least cost."""
         best: BackendResult | None = None
         first: BackendResult | None = None
         iterations = 0
         for kind in self.config.cold_start:
-            sol = self.backend.solve(self._cold_guess(kind, x0, p, s0), p, None, None)
+            guess = self._warm.cold(kind, x0, p, self._path, self._nominal_rate(float(x0[3]), s0))
+            sol = self.backend.solve(guess, p, None, None)
             iterations += max(sol.iterations, 0)
             first = first or sol
             if sol.success and (best is None or sol.cost < best.cost):
@@ -437,17 +363,3 @@ class MPFController:
         if chosen is None:  # pragma: no cover - cold_start is validated non-empty
             raise ConfigurationError("cold_start must name at least one guess")
         return dataclasses.replace(chosen, iterations=iterations)
-
-    def _shift_stagewise(self, lam_x: NDArray[np.float64], shift: int) -> NDArray[np.float64]:
-        N = self.config.horizon
-        X, U = self.ocp.unpack(lam_x)
-        X = X[np.minimum(np.arange(N + 1) + shift, N)]
-        U = U[np.minimum(np.arange(N) + shift, N - 1)]
-        X[0] = 0.0  # x_0 has no bounds
-        return self.ocp.pack(X, U)
-
-    def _shift_constraints(self, lam_g: NDArray[np.float64], shift: int) -> NDArray[np.float64]:
-        N = self.config.horizon
-        blocks = lam_g[: NX * (N + 1)].reshape(N + 1, NX)
-        blocks = blocks[np.minimum(np.arange(N + 1) + shift, N)]
-        return np.concatenate([blocks.reshape(-1), lam_g[NX * (N + 1) :]])
