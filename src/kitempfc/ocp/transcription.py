@@ -101,14 +101,17 @@ class OCP:
     def _build(self) -> None:
         cfg = self.config
         sym: Callable[..., Any] = ca.SX.sym if cfg.graph == "SX" else ca.MX.sym
-        N = cfg.horizon
-        lay = self.layout
-        p = sym("p", lay.size)
-        x0_hat = p[lay.x0]
+        p = sym("p", self.layout.size)
+        self._build_model_functions()
+        self._build_nlp(sym, p)
+        self._build_bounds()
 
+    def _build_model_functions(self) -> None:
+        """``f_ode``, ``f_discrete`` (RK4), ``f_error`` and ``f_terminal`` as CasADi SX functions."""
+        cfg = self.config
+        lay = self.layout
         Qd = ca.DM(cfg.Q)
         Qf = ca.DM(cfg.Q_f)
-        Rd = ca.DM(cfg.R)
 
         # --- continuous dynamics of the augmented state, as a Function so the
         # graph stays compact (one call node per RK4 stage).
@@ -146,6 +149,15 @@ class OCP:
         c6d = 0.5 * ca.dot(e_s, Qd * e_s) + ca.dot(e_s, Qf * qdot_T)
         c6e = ca.dot(e_s, Qf * m_ref)
         self.f_terminal = ca.Function("terminal", [xs, us, ps], [c6d, c6e], ["x", "u", "p"], ["c6d", "c6e"])
+
+    def _build_nlp(self, sym: Callable[..., Any], p: Any) -> None:
+        """Decision variables (stage-wise), objective and constraints, with their bounds ``lbg``, ``ubg``."""
+        cfg = self.config
+        N = cfg.horizon
+        x0_hat = p[self.layout.x0]
+        Qd = ca.DM(cfg.Q)
+        Qf = ca.DM(cfg.Q_f)
+        Rd = ca.DM(cfg.R)
 
         # --- decision variables, stage-wise
         X = [sym(f"x_{k}", NX) for k in range(N + 1)]
@@ -193,7 +205,10 @@ class OCP:
         self.n_w = int(self.w.shape[0])
         self.n_g = int(self.g.shape[0])
 
-        # --- variable bounds
+    def _build_bounds(self) -> None:
+        """Variable bounds ``lbw``, ``ubw`` and the stage-wise index arrays ``x_index``, ``u_index``."""
+        cfg = self.config
+        N = cfg.horizon
         big = math.inf
         th_hi = THETA_MAX - cfg.state_margin
         ph_hi = PHI_MAX - cfg.state_margin
