@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= results
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test reproduce bench lint typecheck clean
+.PHONY: all venv test test-fast reproduce bench lint typecheck clean
 
 all: test
 
@@ -21,6 +21,10 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# the inner loop: everything but the closed-loop runs and builds marked slow
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 reproduce: $(STAMP)
 	$(BIN)/kitempfc reproduce --out $(OUT)
