@@ -1,9 +1,10 @@
-"""Command-line interface: ``kitempfc run | reproduce | list | bench | study``."""
+"""Command-line interface: ``kitempfc run | reproduce | list | bench | study | cache``."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
@@ -79,6 +80,58 @@ def _delegate(module: str) -> tuple[Callable[[argparse.ArgumentParser], None], C
     return mod.add_arguments, mod.run
 
 
+def _unavailable(name: str, module: str, exc: ImportError) -> Callable[[argparse.Namespace], int]:
+    """Command function reporting that ``module`` (the implementation of command ``name``) failed to import."""
+
+    def run(args: argparse.Namespace) -> int:
+        print(
+            f"kitempfc: error: the {name} command is unavailable: importing kitempfc.{module} failed: {exc}",
+            file=sys.stderr,
+        )
+        return 2
+
+    return run
+
+
+def _size(n: int) -> str:
+    value = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if value < 1024 or unit == "GiB":
+            return f"{n} B" if unit == "B" else f"{value:.1f} {unit} ({n} bytes)"
+        value /= 1024
+    return f"{n} B"  # pragma: no cover
+
+
+def _cmd_cache_info(args: argparse.Namespace) -> int:
+    from ._build import cache
+
+    st = cache.info()
+    bound_source = f"from {cache.ENV_MAX_BYTES}" if os.environ.get(cache.ENV_MAX_BYTES, "").strip() else "default"
+    print(f"cache directory: {st.directory}{'' if st.exists else ' (does not exist yet)'}")
+    print(f"entries:         {st.entries}")
+    print(f"total size:      {_size(st.total_bytes)}")
+    print(f"size bound:      {_size(st.max_bytes)}, {bound_source}")
+    if st.failing:
+        print(f"failing checks:  {st.failing} entries (never loaded; removed by pruning or 'cache clear')")
+    if st.foreign:
+        print(f"other users':    {st.foreign} entries (never loaded, not removed by 'cache clear')")
+    if st.safe:
+        print("safety checks:   passed")
+    else:
+        print(f"safety checks:   FAILED: {st.problem} (code is built in a private temporary directory instead)")
+    return 0
+
+
+def _cmd_cache_clear(args: argparse.Namespace) -> int:
+    from ._build import cache
+
+    res = cache.clear()
+    print(f"removed {res.removed} entries ({_size(res.freed_bytes)}) from {res.directory}")
+    for path, why in res.refused:
+        print(f"kitempfc: error: not removing {path}: {why}", file=sys.stderr)
+    return 2 if res.refused else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``kitempfc`` command."""
     parser = argparse.ArgumentParser(
@@ -111,23 +164,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reproduce)
 
     for name, module, help_text in (
-        ("bench", "bench", "solver benchmark: configurations side by side (table, JSON, Markdown)"),
-        ("study", "study", "terminal-constraint study and convergence-field figures"),
+        ("bench", "experiments.bench", "solver benchmark: configurations side by side (table, JSON, Markdown)"),
+        ("study", "experiments.study", "terminal-constraint study and convergence-field figures"),
     ):
+        p = sub.add_parser(name, help=help_text)
         try:
             add_arguments, run = _delegate(module)
-        except ImportError:
+        except ImportError as exc:  # the command stays listed and reports the failure when run
+            p.set_defaults(func=_unavailable(name, module, exc), unavailable=True)
             continue
-        p = sub.add_parser(name, help=help_text)
         add_arguments(p)
         p.set_defaults(func=run)
+
+    p = sub.add_parser("cache", help="show or clear the compile cache of the generated C code")
+    cache_sub = p.add_subparsers(dest="cache_command", required=True, metavar="ACTION")
+    q = cache_sub.add_parser(
+        "info", help="print the cache directory, number of entries, total size and whether it passes the safety checks"
+    )
+    q.set_defaults(func=_cmd_cache_info)
+    q = cache_sub.add_parser("clear", help="remove your entries from the cache (other users' entries are kept)")
+    q.set_defaults(func=_cmd_cache_clear)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kitempfc`` command; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "unavailable", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if getattr(args, "scenario", None) is not None and args.command == "run" and args.scenario not in SCENARIOS:
         parser.error(f"unknown scenario {args.scenario!r}; valid scenarios: {', '.join(scenario_names())}")
     if args.command == "reproduce" and args.scenarios:

@@ -2,12 +2,14 @@
 
 Every error raised on purpose by the library derives from :class:`KiteMPFCError`.
 Input-validation errors also derive from :class:`ValueError` so that generic
-``except ValueError`` handlers keep working.
+``except ValueError`` handlers keep working. :class:`CacheWarning` is a warning,
+not an error: the library carries on (it rebuilds the refused code privately).
 """
 
 from __future__ import annotations
 
 __all__ = [
+    "CacheWarning",
     "ConfigurationError",
     "KiteMPFCError",
     "PathAssumptionError",
@@ -48,3 +50,11 @@ class PathAssumptionError(ConfigurationError):
 
 class SolverError(KiteMPFCError, RuntimeError):
     """The optimisation back end could not be built or returned no usable iterate."""
+
+
+class CacheWarning(UserWarning):
+    """A compile-cache entry or the cache directory failed a safety check and was not used.
+
+    The message names the path and the failed check; the code is rebuilt privately
+    (see :mod:`kitempfc._build.cache`).
+    """

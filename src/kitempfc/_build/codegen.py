@@ -1,20 +1,25 @@
 """C code generation of CasADi functions, compiled with the system C compiler and cached on disk.
 
 :func:`compile_functions` generates one C file for a set of CasADi functions,
-hashes its text (together with the compiler command and the CasADi version),
-and loads ``<cache>/<hash>/<name>.so`` with :func:`casadi.external`, building
-it with the C compiler first if it is not in the cache. Any change of the
-problem changes the generated code, hence the hash, hence triggers a rebuild;
-stale entries are simply never loaded again. Shared objects are never written
-inside the source tree.
+hashes its text (together with the compiler command, the CasADi version and the
+name) into a key, and loads ``<cache>/<key>/<name>.so`` with :func:`casadi.external`,
+building it with the C compiler first if it is not in the cache. Any change of the
+problem changes the generated code, hence the key, hence triggers a rebuild;
+stale entries are no longer loaded and are eventually pruned. Shared objects are
+never written inside the source tree.
+
+The cache itself — location, layout, the checks a shared object passes before it
+is loaded (owner, permissions, SHA-256 checksum file), the size bound and pruning —
+is :mod:`kitempfc._build.cache`. A cached shared object that fails a check is never
+loaded: it is rebuilt privately, with a :class:`~kitempfc.errors.CacheWarning`.
 
 Without a working compiler (or with ``compile="never"``) the original
 functions are returned unchanged: CasADi then evaluates them with its virtual
 machine, which is slower but gives the same numbers.
 
 :class:`BufferedFunction` evaluates a CasADi function through
-``Function.buffer()`` on preallocated numpy arrays. A plain ``f(x)`` call from
-Python costs 20-50 µs of argument conversion; a buffered call costs < 1 µs.
+``Function.buffer()`` on preallocated numpy arrays, avoiding the argument
+conversion of a plain ``f(x)`` call from Python.
 
 Cache location: ``$KITEMPFC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/kitempfc``,
 else ``~/.cache/kitempfc``.
@@ -26,7 +31,6 @@ import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigurationError
+from .cache import cache_dir, obtain
 
 __all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "find_compiler"]
 
@@ -44,16 +49,6 @@ CompileMode = Literal["auto", "always", "never"]
 COMPILE_MODES = ("auto", "always", "never")
 #: Flags used to build the shared objects.
 CFLAGS = ("-O1", "-fPIC", "-shared")
-
-
-def cache_dir() -> Path:
-    """Directory of the compiled-function cache (created on demand)."""
-    env = os.environ.get("KITEMPFC_CACHE_DIR")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".cache"
-    return base / "kitempfc"
 
 
 def find_compiler() -> str | None:
@@ -91,16 +86,22 @@ class CompileReport:
         Hash of the generated code ("" if no code was generated).
     reason : str
         Why the functions are interpreted, if they are.
+    refused : str
+        Why a cached shared object (or the cache directory) failed the safety checks
+        of :mod:`kitempfc._build.cache` and was rebuilt privately, "" if nothing was refused.
     """
 
     mode: str
     path: str = ""
     key: str = ""
     reason: str = ""
+    refused: str = ""
 
 
-def _code_key(source: str, compiler: str, extra_flags: Sequence[str] = ()) -> str:
+def _code_key(source: str, compiler: str, extra_flags: Sequence[str], name: str) -> str:
     h = hashlib.sha256()
+    h.update(b"kitempfc-cache-2\0")  # entry layout: <name>.so with a <name>.so.sha256 checksum file
+    h.update(name.encode() + b"\0")
     h.update(source.encode())
     h.update(compiler.encode())
     h.update(" ".join((*CFLAGS, *extra_flags)).encode())
@@ -160,39 +161,38 @@ def compile_functions(
     for f in [*funcs, *extra_functions]:
         cg.add(f)
     source = cg.dump() + extra_source
-    key = _code_key(source, compiler, extra_flags)
-    root = (directory if directory is not None else cache_dir()) / key
-    so_path = root / f"{name}.so"
-    report_mode = "cached"
-    if not so_path.is_file():
-        try:
-            root.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=root) as tmp:
-                c_path = Path(tmp) / f"{name}.c"
-                c_path.write_text(source)
-                tmp_so = Path(tmp) / f"{name}.so"
-                proc = subprocess.run(
-                    [compiler, *CFLAGS, str(c_path), "-o", str(tmp_so), *extra_flags, "-lm"],
-                    capture_output=True,
-                    text=True,
-                    timeout=300,
-                    check=False,
-                )
-                if proc.returncode != 0:
-                    raise RuntimeError(proc.stderr[-400:])
-                os.replace(tmp_so, so_path)  # atomic: concurrent builders never see half a file
-            report_mode = "compiled"
-        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
-            if mode == "always":
-                raise ConfigurationError(f"compiling {name}.c with {compiler} failed: {exc}") from exc
-            return funcs, CompileReport("interpreted", key=key, reason=f"compilation failed: {exc}")
+    key = _code_key(source, compiler, extra_flags, name)
+    root = directory if directory is not None else cache_dir()
+
+    def build(so_path: Path) -> None:
+        c_path = so_path.with_suffix(".c")
+        c_path.write_text(source)
+        proc = subprocess.run(
+            [compiler, *CFLAGS, str(c_path), "-o", str(so_path), *extra_flags, "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        c_path.unlink()
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-400:])
+
+    try:
+        got = obtain(root, key, f"{name}.so", build)
+    except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+        if mode == "always":
+            raise ConfigurationError(f"compiling {name}.c with {compiler} failed: {exc}") from exc
+        return funcs, CompileReport("interpreted", key=key, reason=f"compilation failed: {exc}")
+    so_path = got.path
+    report_mode = "compiled" if got.built else "cached"
     try:
         loaded = [ca.external(f.name(), str(so_path)) for f in funcs]
     except RuntimeError as exc:
         if mode == "always":
             raise ConfigurationError(f"loading {so_path} failed: {exc}") from exc
-        return funcs, CompileReport("interpreted", key=key, reason=f"loading failed: {exc}")
-    return loaded, CompileReport(report_mode, path=str(so_path), key=key)
+        return funcs, CompileReport("interpreted", key=key, reason=f"loading failed: {exc}", refused=got.refused)
+    return loaded, CompileReport(report_mode, path=str(so_path), key=key, refused=got.refused)
 
 
 class BufferedFunction:
