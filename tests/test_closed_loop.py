@@ -39,13 +39,35 @@ def test_nominal_virtual_point_progresses(nominal):
 
 
 def test_metrics_consistent(nominal):
+    """compute_metrics against the same quantities recomputed from the time series."""
     m = compute_metrics(nominal)
-    assert m.steps == 200
-    assert m.failures == 0
-    assert m.solve_median <= m.solve_p99 <= m.solve_max
-    assert m.converge_time <= 10.0
+    assert m.steps == 200 and m.duration == pytest.approx(20.0)
+    assert m.failures == int(np.sum(~nominal.success)) == 0
+    assert m.solve_p99 == pytest.approx(float(np.percentile(nominal.solve_time, 99)))
+    assert m.solve_max == float(np.max(nominal.solve_time))
+    # the position error from q and tau, not from the recorded e
+    path = nominal.phases[0].path
+    err = [k.path_error(q, path.reference(tau)) for q, tau in zip(nominal.q, nominal.tau, strict=True)]
+    pos = np.array([np.hypot(e[0], e[1]) for e in err])
+    np.testing.assert_allclose(pos, position_error(nominal), atol=1e-9)
+    # convergence: the first sample from which every later sample is below 0.01 rad
+    kc = round(m.converge_time / nominal.dt)
+    assert pos[kc - 1] >= 0.01 and np.all(pos[kc:] < 0.01)
+    assert 0.0 < m.converge_time <= 10.0
+    tail = pos[kc:]
+    assert m.rms_after_convergence == pytest.approx(float(np.sqrt(np.mean(tail**2))), rel=1e-9)
+    assert m.max_after_convergence == pytest.approx(float(np.max(tail)), rel=1e-9)
     assert m.rms_after_convergence < 0.005
+    assert m.position_error_final == pytest.approx(pos[-1], abs=1e-9)
     assert m.recovery_times == ()
+    # progress: the virtual point covers about the kite's travel over the second half of the run
+    half = nominal.t >= 10.0
+    ref = path.sample(np.linspace(nominal.tau[half][0], nominal.tau[-1], 20001)).q
+    covered = np.sum(np.hypot(np.diff(ref[:, 0]), np.diff(ref[:, 1]) * np.cos(0.5 * (ref[1:, 0] + ref[:-1, 0]))))
+    assert m.path_progress == pytest.approx(float(covered), rel=1e-4)
+    assert m.kite_travel == pytest.approx(float(np.sum(np.abs(nominal.s[half][:-1])) * nominal.dt), rel=1e-9)
+    assert m.progress_ratio == pytest.approx(1.0, abs=0.01)
+    assert not m.stalled and not m.aliasing
 
 
 def test_pumping_cycle_recovers_after_each_switch():

@@ -7,9 +7,9 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
 
+from ..errors import ConfigurationError
 from ..sim.scenarios import get_scenario, scenario_names
 from ..sim.simulate import SimulationResult
-from . import plotting
 from .metrics import RunMetrics, compute_metrics
 
 __all__ = ["SUMMARY_COLUMNS", "reproduce", "write_summary"]
@@ -30,6 +30,9 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("max_after_convergence", "max pos err after conv. [rad]", "{:.2e}"),
     ("distance_final", "final distance [rad]", "{:.2e}"),
     ("recovery_times", "recovery after switches [s]", "{}"),
+    ("progress_ratio", "virtual point / kite travel", "ratio"),
+    ("stalled", "stalled", "flag"),
+    ("aliasing", "aliasing", "flag"),
     ("sim_seconds_per_wall_second", "sim s / wall s", "{:.0f}"),
 )
 
@@ -37,13 +40,33 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str], ...] = (
 def _fmt(value: object, fmt: str) -> str:
     if fmt == "ms":
         return f"{float(value) * 1e3:.2f}"  # type: ignore[arg-type]
+    if fmt == "flag":
+        return "**yes**" if value else "no"
+    if fmt == "ratio":
+        return "-" if isinstance(value, float) and math.isnan(value) else f"{value:.3g}"
     if isinstance(value, float) and math.isnan(value):
         return "never"
     return fmt.format(value)
 
 
+def _recovery(times: Sequence[float]) -> str:
+    return " ".join("never" if math.isnan(x) else f"{x:.2f}" for x in times)
+
+
+def _rule(metrics: Sequence[RunMetrics]) -> str:
+    tols = ", ".join(f"{x:g}" for x in sorted({m.tol for m in metrics}))
+    dwells = ", ".join(f"{x:g}" for x in sorted({m.dwell for m in metrics}))
+    return (
+        f"converge: the position error stays below {tols} rad from then to the end of the phase, "
+        f"for at least {dwells} s; runs flagged stalled or aliasing count as not converged "
+        "(definitions: docs/metrics.md)."
+    )
+
+
 def write_summary(metrics: Sequence[RunMetrics], out: FsPath) -> None:
-    """Write ``summary.csv`` (raw numbers, SI units) and ``summary.md`` (formatted) to ``out``."""
+    """Write ``summary.csv`` (raw numbers, SI units, flags 0/1) and ``summary.md`` (formatted) to ``out``."""
+    if not metrics:
+        raise ConfigurationError("write_summary needs at least one RunMetrics, got none")
     out.mkdir(parents=True, exist_ok=True)
     rows = [m.as_row() for m in metrics]
     with open(out / "summary.csv", "w", newline="") as fh:
@@ -54,12 +77,15 @@ def write_summary(metrics: Sequence[RunMetrics], out: FsPath) -> None:
         "| " + " | ".join(h for _, h, _ in SUMMARY_COLUMNS) + " |",
         "|" + "|".join("---" for _ in SUMMARY_COLUMNS) + "|",
     ]
-    for m, row in zip(metrics, rows, strict=True):
+    for m in metrics:
         vals = []
         for key, _, fmt in SUMMARY_COLUMNS:
-            val = getattr(m, key) if key != "recovery_times" else row[key]
-            vals.append(_fmt(val, fmt) if val != "" else "-")
+            if key == "recovery_times":
+                vals.append(_recovery(m.recovery_times) or "-")
+            else:
+                vals.append(_fmt(getattr(m, key), fmt))
         lines.append("| " + " | ".join(vals) + " |")
+    lines += ["", _rule(metrics)]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
@@ -70,6 +96,8 @@ def reproduce(
     progress_factory: Callable[[str, int], Callable[[int, int], None]] | None = None,
 ) -> dict[str, SimulationResult]:
     """Run the scenarios, write figures 2-4, the summary and each run's CSV to ``out``."""
+    from . import plotting  # matplotlib only when figures are drawn
+
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, SimulationResult] = {}
     for name in names or scenario_names():
