@@ -251,7 +251,7 @@ def test_field_controller_as_mpc_fallback(path):
 
 # ------------------------------------------------------------ Proposition 6
 def test_proposition6_pointwise_and_along_a_run():
-    from kitempfc.experiments.study import proposition6_run
+    from kitempfc.experiments.field_study import proposition6_run
 
     run = proposition6_run(duration=0.4, heading_gain=40.0)
     assert np.all(run.exists)
@@ -269,7 +269,7 @@ def test_proposition6_pointwise_and_along_a_run():
 
 def test_proposition6_paper_law_loses_heading_consistency():
     """u_gamma = e3 v alone does not keep gamma = angle(v): the rate bound fails after a while."""
-    from kitempfc.experiments.study import proposition6_run
+    from kitempfc.experiments.field_study import proposition6_run
 
     run = proposition6_run(duration=0.4, heading_gain=0.0)
     assert run.rate[0] <= run.bound[0] + 1e-9 * abs(run.bound[0])

@@ -9,25 +9,22 @@ import math
 import numpy as np
 import pytest
 
+from kitempfc.analysis.metrics import time_to_converge
+from kitempfc.control.field import convergence_field
 from kitempfc.errors import ConfigurationError
-from kitempfc.experiments.study import (
-    add_arguments,
-    convergence_time,
-    existence_map,
-    initial_states,
-    run,
-    run_one,
-    summarize,
-    verdict,
-)
+from kitempfc.experiments.field_study import existence_map
+from kitempfc.experiments.study import add_arguments, initial_states, run, run_one, summarize, verdict
+from kitempfc.system.paths import lemniscate
 
 
-def test_convergence_time_definition():
+def test_study_uses_the_metrics_convergence_rule():
+    # the study's t_conv is the metrics' time to converge (one definition, with the dwell)
     t = np.arange(10) * 0.1
     err = np.array([0.5, 0.2, 0.005, 0.02, 0.009, 0.008, 0.001, 0.002, 0.001, 0.0])
-    assert convergence_time(t, err, 0.01) == pytest.approx(0.4)
-    assert convergence_time(t, np.full(10, 0.001), 0.01) == 0.0
-    assert math.isinf(convergence_time(t, np.append(np.zeros(9), 0.5), 0.01))
+    assert time_to_converge(t, err, 0.01, dwell=0.5) == pytest.approx(0.4)
+    assert math.isnan(time_to_converge(t, err, 0.01, dwell=0.6))  # below from 0.4 s to 0.9 s only
+    assert time_to_converge(t, np.full(10, 0.001), 0.01, dwell=0.9) == 0.0
+    assert math.isnan(time_to_converge(t, np.append(np.zeros(9), 0.5), 0.01, dwell=0.0))
 
 
 def test_initial_states_grid_is_seeded():
@@ -77,13 +74,35 @@ def test_summary_and_verdict_on_synthetic_rows():
     assert "not supported" in verdict(p2, s2)
 
 
-def test_existence_map_contains_the_reference_point():
+def test_existence_map_alpha_matches_a_radial_search():
+    """alpha of the grid map against an independent search along rays from q_ref(tau).
+
+    With gamma = gamma_ref(tau), V_T = 1/2 Q_f (e_theta^2 + e_phi^2) = 250 r^2 for Q_f = (500, 500, 150),
+    so alpha = 250 r_min^2 with r_min the distance from q_ref to the nearest point where the field
+    does not exist. The rays find r_min to 1e-3 rad; the grid only to its spacing.
+    """
     em = existence_map(n=41, half_width=0.3)
     i, j = np.unravel_index(np.argmin(em.V), em.V.shape)
     assert em.exists[i, j]
-    assert em.alpha > 0
-    inside = np.less(em.V, em.alpha)
-    assert np.all(em.exists[inside])
+    path = lemniscate()
+    ref = path.sample(np.array([em.tau])).q[0]
+    ang = np.linspace(0.0, 2 * math.pi, 180, endpoint=False)
+    r = np.arange(1, 301) * 1e-3
+    q = np.stack(
+        [
+            ref[0] + r[None, :] * np.cos(ang)[:, None],
+            ref[1] + r[None, :] * np.sin(ang)[:, None],
+            np.full((ang.size, r.size), ref[2]),
+        ],
+        axis=-1,
+    )
+    missing = ~np.asarray(convergence_field(q, em.tau, path).exists, dtype=bool)
+    assert missing.any()
+    r_min = float(np.min(r[np.argmax(missing[missing.any(axis=1)], axis=1)]))
+    assert r_min == pytest.approx(0.243, abs=2e-3)  # docs/field.md: alpha = 14.9, about 0.24 rad
+    spacing = em.theta[1] - em.theta[0]
+    r_grid = math.sqrt(em.alpha / 250.0)
+    assert r_min - 1e-3 <= r_grid <= r_min + math.sqrt(2) * spacing
 
 
 def test_run_one_vector_field():
@@ -121,3 +140,19 @@ def test_study_rejects_bad_arguments(tmp_path):
         run(ap.parse_args(["--out", str(tmp_path), "--grid", "2x2"]))
     with pytest.raises(ConfigurationError):
         run(ap.parse_args(["--out", str(tmp_path), "--controllers", "nonsense"]))
+
+
+def test_cli_has_the_study_and_bench_commands():
+    from kitempfc.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["study", "--quick", "--dwell", "1.5"])
+    assert args.quick and args.dwell == 1.5 and args.func is run
+    assert parser.parse_args(["bench", "--quick"]).quick
+
+
+def test_study_rejects_a_negative_dwell(tmp_path):
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    with pytest.raises(ConfigurationError, match=r"--dwell must be a finite number of seconds >= 0, got -1.0"):
+        run(ap.parse_args(["--out", str(tmp_path), "--dwell", "-1"]))

@@ -75,7 +75,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _delegate(module: str) -> tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]:
-    mod = importlib.import_module(f"kitempfc.{module}")
+    mod = importlib.import_module(f"kitempfc.experiments.{module}")
     return mod.add_arguments, mod.run
 
 
