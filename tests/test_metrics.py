@@ -186,7 +186,6 @@ def oblique_wind(scenario):
     return k.simulate(ctrl, scenario.q0, scenario.phases, wind=wind, duration=60.0)
 
 
-@pytest.mark.slow
 def test_wind_60_degrees_off_axis_is_aliasing_not_converged(oblique_wind):
     res = oblique_wind
     half = res.t >= 30.0
