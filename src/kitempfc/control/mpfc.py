@@ -56,7 +56,6 @@ from .warmstart import Plan, WarmStart
 __all__ = ["MPFController"]
 
 
-
 def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
     """Validated ``(theta, phi, gamma)`` as floats; the rules and errors of :func:`~kitempfc.system.model.check_state`.
 
