@@ -12,7 +12,7 @@ from .errors import ConfigurationError
 
 def positive(name: str, value: float, *, unit: str = "") -> float:
     """Return ``float(value)`` or raise if it is not a finite number > 0."""
-    v = _finite(name, value)
+    v = _finite(name, value, unit=unit)
     if not v > 0.0:
         raise ConfigurationError(f"{name} must be > 0{_u(unit)}, got {value!r}")
     return v
@@ -20,7 +20,7 @@ def positive(name: str, value: float, *, unit: str = "") -> float:
 
 def nonnegative(name: str, value: float, *, unit: str = "") -> float:
     """Return ``float(value)`` or raise if it is not a finite number >= 0."""
-    v = _finite(name, value)
+    v = _finite(name, value, unit=unit)
     if not v >= 0.0:
         raise ConfigurationError(f"{name} must be >= 0{_u(unit)}, got {value!r}")
     return v

@@ -1,8 +1,18 @@
-"""Plants: the simulated kite that the controller flies (independent of its prediction model)."""
+"""Plants: the simulated kite that the controller flies (independent of its prediction model).
+
+:class:`KitePlant` is the contract the closed-loop simulator
+(:func:`~kitempfc.sim.simulate.simulate`) needs from a plant; :class:`Plant`, the
+kinematic kite of the paper, implements it. A plant owns its state: the
+simulator calls :meth:`KitePlant.reset` once per run and then
+:meth:`KitePlant.advance` once per simulator step, and reads the kite state
+``q = (theta, phi, gamma)`` [rad] and the tether length ``L`` [m] from the
+returned :class:`PlantState`. A plant with more state (a turn-rate lag, a
+dynamic kite) keeps it internally and reports the kinematic part.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -12,11 +22,50 @@ from .. import _validate as v
 from .._build.codegen import BufferedFunction, compile_functions
 from .model import KiteParameters, dynamics, speed
 
-__all__ = ["Plant"]
+__all__ = ["KitePlant", "Plant", "PlantState"]
+
+
+class PlantState(NamedTuple):
+    """What a plant reports after :meth:`KitePlant.reset` and each :meth:`KitePlant.advance`.
+
+    Attributes
+    ----------
+    q : ndarray, shape (3,)
+        Kite state ``(theta, phi, gamma)`` [rad] (heading continuous, not wrapped).
+    L : float
+        Tether length [m].
+    """
+
+    q: NDArray[np.float64]
+    L: float
+
+
+@runtime_checkable
+class KitePlant(Protocol):
+    """A simulated kite: a stateful map from the applied steering input to ``(q, L)``.
+
+    The simulator holds ``u_gamma``, the wind and the reel rate constant over
+    each step (zero-order hold) and checks after every step that the reported
+    state is finite and inside the state space Q.
+    """
+
+    def reset(self, q0: NDArray[np.float64], L0: float) -> PlantState:
+        """Start a run at kite state ``q0`` [rad] and tether length ``L0`` [m]; return the state."""
+        ...
+
+    def advance(self, u_gamma: float, *, wind: NDArray[np.float64], reel_rate: float, dt: float) -> PlantState:
+        """Advance by ``dt`` [s] with heading-rate input ``u_gamma`` [rad/s], horizontal wind ``wind``
+        ``(v_x, v_y)`` [m/s] and reel rate ``reel_rate`` ``z`` [m/s] held; return the new state."""
+        ...
 
 
 class Plant:
-    """Kite plant: state ``(theta, phi, gamma)`` and tether length ``L``.
+    """Kinematic kite plant: state ``(theta, phi, gamma)`` and tether length ``L``; a :class:`KitePlant`.
+
+    Integrates the full kite model (with the ``1/cos(theta)`` on ``phi_dot``) and
+    ``L_dot = z`` with classical RK4, compiled. :meth:`step` is the stateless
+    transition map; :meth:`reset` and :meth:`advance` are the stateful
+    :class:`KitePlant` contract built on it (the same arithmetic).
 
     Parameters
     ----------
@@ -52,6 +101,20 @@ class Plant:
         # through a buffer: a plain CasADi call from Python costs 20-50 us per sample.
         (fast,), _ = compile_functions([self._step], "kmpfc_plant", mode="auto")
         self._fast = BufferedFunction(fast)
+        self._q: NDArray[np.float64] = np.zeros(3)
+        self._L = self.kite.tether_length
+
+    def reset(self, q0: NDArray[np.float64], L0: float) -> PlantState:
+        """Set the state to ``(q0, L0)`` (``q0`` copied) and return it."""
+        self._q = np.array(q0, dtype=float).reshape(3)
+        self._L = float(L0)
+        return PlantState(self._q, self._L)
+
+    def advance(self, u_gamma: float, *, wind: NDArray[np.float64], reel_rate: float, dt: float) -> PlantState:
+        """:meth:`step` from the stored state; the result becomes the stored state."""
+        q, L = self.step(self._q, u_gamma, wind=wind, tether_length=self._L, reel_rate=reel_rate, dt=dt)
+        self._q, self._L = q, L
+        return PlantState(q, L)
 
     def step(
         self, q: ArrayLike, u_gamma: float, *, wind: ArrayLike, tether_length: float, reel_rate: float, dt: float
