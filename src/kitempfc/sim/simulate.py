@@ -1,10 +1,28 @@
-"""Closed-loop simulation: an independent plant, a reel schedule, a path schedule.
+"""Closed-loop simulation: plant -> sensor -> estimator -> controller -> actuator -> plant.
 
-The plant integrates the full kite model (with the 1/cos(theta) on phi_dot)
-and the tether length ``L_dot = z`` with classical RK4 and ``substeps``
-sub-steps per sampling interval, independently of the controller's prediction
-model. Inputs, wind and reel rate are held constant over each sampling
-interval (zero-order hold).
+:func:`simulate` flies a controller (a
+:class:`~kitempfc.control.types.ClosedLoopController`) against a plant that is
+independent of its prediction model, along a schedule of phases (:class:`Phase`:
+path and reel rate), and logs one row per simulator step in a
+:class:`SimulationResult`. The loop components and their contracts
+(:mod:`kitempfc.sim.interfaces`):
+
+* **plant** (:class:`~kitempfc.system.plants.KitePlant`): the true kite, by default
+  :class:`~kitempfc.system.plants.Plant` -- the full kinematic model (with the
+  ``1/cos(theta)`` on ``phi_dot``) and ``L_dot = z``, RK4 with sub-steps;
+* **sensor**: true output -> measurement; default perfect;
+* **estimator**: measurement -> the controller's state, tether length, reel
+  rate and wind; default pass-through (the controller is told the measured,
+  i.e. true, wind unless the estimator is given a wind model of its own);
+* **actuator**: commanded heading rate -> applied heading rate; default ideal.
+
+The simulator steps with ``dt`` (default: the controller's sampling time
+``T_c = controller.config.dt``); the sensor, estimator and controller run every
+``T_c / dt`` steps (a whole number) and the command is held in between;
+plant and actuator run every step. Input, wind and reel rate are held
+constant over each step (zero-order hold). With the defaults the loop is the
+one of earlier releases, number for number. ``on_step`` observes every
+controller step. See ``docs/simulation.md``.
 """
 
 from __future__ import annotations
@@ -23,8 +41,10 @@ from ..control.types import ClosedLoopController, StepResult
 from ..errors import ConfigurationError, StateError
 from ..system.model import check_state, speed
 from ..system.paths import Path, path_error
-from ..system.plants import Plant
+from ..system.plants import KitePlant, Plant
 from ..system.wind import ConstantWind, WindModel
+from .components import IdealActuator, PassThroughEstimator, PerfectSensor
+from .interfaces import Actuator, Estimate, Estimator, Measurement, Sensor, StepRecord
 
 __all__ = ["Phase", "SimulationResult", "simulate"]
 
@@ -56,25 +76,37 @@ class Phase:
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """Time series of a closed-loop run (one row per sampling instant).
+    """Time series of a closed-loop run (one row per simulator step).
 
     Attributes
     ----------
-    t : (K,) time [s] at the start of each sample
-    q : (K, 3) kite state ``(theta, phi, gamma)`` (heading unwrapped, continuous)
-    tau : (K,) virtual-point parameter
-    u : (K, 2) applied ``(u_tau, u_gamma)``
-    e : (K, 3) path error ``q - q_ref(tau)`` (heading wrapped)
-    L : (K,) tether length [m]
+    t : (K,) time [s] at the start of each step
+    q : (K, 3) true kite state ``(theta, phi, gamma)`` (heading unwrapped, continuous)
+    tau : (K,) virtual-point parameter (between controller samples advanced at the held ``u_tau``)
+    u : (K, 2) the controller's command ``(u_tau, u_gamma)``, held between its samples
+    e : (K, 3) path error ``q - q_ref(tau)`` of the true state (heading wrapped)
+    L : (K,) true tether length [m]
     z : (K,) reel rate [m/s]
-    s : (K,) kite speed [rad/s]
+    s : (K,) kite speed [rad/s] of the true state in the true wind
     phase : (K,) index of the active phase
-    success, iterations, solve_time, status, fallback : per-step solver statistics
-    terminal_6d, terminal_6e : terminal-constraint values of each solve
+    success, iterations, solve_time, status, fallback : solver statistics of the latest controller step
+    terminal_6d, terminal_6e : terminal-constraint values of the latest solve
     phases : the phase schedule
     wall_time : total wall time of the run [s]
     name : label of the run
     meta : free-form metadata (scenario, seed, configuration)
+    q_measured : (K, 3) the sensor's ``(theta, phi, gamma)`` at the latest controller sample
+    q_estimated : (K, 3) the state the controller was given
+    wind : (K, 2) true wind [m/s]
+    wind_estimated : (K, 2) the wind the controller was given [m/s]
+    e_estimated : (K, 3) the controller's own path error (of ``q_estimated``)
+    u_gamma_applied : (K,) heading rate the plant received (after the actuator) [rad/s]
+    sampled : (K,) whether the controller ran at this step
+
+    Statistics, ``q_measured``, ``q_estimated``, ``wind_estimated`` and ``e_estimated``
+    are held between controller samples; select the sampled rows with ``sampled``
+    (e.g. ``res.solve_time[res.sampled]``). The new fields default to empty
+    arrays for results built by hand.
     """
 
     t: NDArray[np.float64]
@@ -97,10 +129,17 @@ class SimulationResult:
     wall_time: float
     name: str = "run"
     meta: dict[str, Any] = field(default_factory=dict)
+    q_measured: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
+    q_estimated: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
+    wind: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 2)))
+    wind_estimated: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 2)))
+    e_estimated: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
+    u_gamma_applied: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
+    sampled: NDArray[np.bool_] = field(default_factory=lambda: np.empty(0, dtype=bool))
 
     @property
     def dt(self) -> float:
-        """Sampling time [s]."""
+        """Simulator step [s]."""
         return float(self.t[1] - self.t[0]) if self.t.size > 1 else math.nan
 
     def phase_starts(self) -> NDArray[np.int64]:
@@ -108,8 +147,8 @@ class SimulationResult:
         return np.concatenate([[0], np.nonzero(np.diff(self.phase) != 0)[0] + 1]).astype(np.int64)
 
     def to_table(self) -> dict[str, NDArray[Any]]:
-        """Columns for CSV export."""
-        return {
+        """Columns for CSV export (the loop's columns after the original ones, when present)."""
+        cols: dict[str, NDArray[Any]] = {
             "t": self.t,
             "theta": self.q[:, 0],
             "phi": self.q[:, 1],
@@ -130,6 +169,24 @@ class SimulationResult:
             "terminal_6d": self.terminal_6d,
             "terminal_6e": self.terminal_6e,
         }
+        if self.sampled.size == self.t.size:
+            cols.update(
+                {
+                    "theta_measured": self.q_measured[:, 0],
+                    "phi_measured": self.q_measured[:, 1],
+                    "gamma_measured": self.q_measured[:, 2],
+                    "theta_estimated": self.q_estimated[:, 0],
+                    "phi_estimated": self.q_estimated[:, 1],
+                    "gamma_estimated": self.q_estimated[:, 2],
+                    "wind_x": self.wind[:, 0],
+                    "wind_y": self.wind[:, 1],
+                    "wind_estimated_x": self.wind_estimated[:, 0],
+                    "wind_estimated_y": self.wind_estimated[:, 1],
+                    "u_gamma_applied": self.u_gamma_applied,
+                    "sampled": self.sampled.astype(int),
+                }
+            )
+        return cols
 
     def write_csv(self, path: str | Any) -> None:
         """Write the time series as CSV (one header line)."""
@@ -139,20 +196,46 @@ class SimulationResult:
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
 
 
+def _component(kind: str, obj: Any, protocol: type, default: Any, rule: str) -> Any:
+    if obj is None:
+        return default
+    if not isinstance(obj, protocol):
+        raise ConfigurationError(f"{kind} must implement {rule}; got {obj!r} ({type(obj).__name__})")
+    return obj
+
+
+def _controller_ratio(T_c: float, dt: float) -> int:
+    """Simulator steps per controller sample; ``T_c / dt`` must be a whole number >= 1."""
+    ratio = T_c / dt
+    r = round(ratio)
+    if r < 1 or abs(ratio - r) > 1e-9 * r:
+        raise ConfigurationError(
+            f"the controller's sampling time config.dt = {T_c} s must be a whole multiple of the simulator "
+            f"step dt = {dt} s (ratio {ratio:.6g}); allowed: dt = config.dt / m for an integer m >= 1"
+        )
+    return r
+
+
 def simulate(
     controller: ClosedLoopController,
     q0: ArrayLike,
     phases: Sequence[Phase],
     *,
     wind: WindModel | None = None,
-    plant: Plant | None = None,
+    plant: KitePlant | None = None,
     tether_length: float | None = None,
     duration: float | None = None,
     name: str = "run",
     meta: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    sensor: Sensor | None = None,
+    estimator: Estimator | None = None,
+    actuator: Actuator | None = None,
+    dt: float | None = None,
+    tau0: float | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
 ) -> SimulationResult:
-    """Run the closed loop of ``controller`` and an independent :class:`Plant`.
+    """Run the closed loop of ``controller`` and an independent plant.
 
     Parameters
     ----------
@@ -160,31 +243,65 @@ def simulate(
         An :class:`~kitempfc.control.mpfc.MPFController`, a
         :class:`~kitempfc.control.field_controller.FieldController` or anything with
         the same ``config.dt``, ``kite``, ``reset``, ``set_path`` and ``step``.
-        Reset before the run; its sampling time is the simulation's.
+        Reset before the run (with ``tau0``).
     q0 : array_like (3,)
         Initial kite state, inside Q.
     phases : sequence of Phase
         Path and reel-rate schedule, repeated cyclically if ``duration`` exceeds it.
-        All paths must belong to the controller's path family. A phase change
-        takes effect at the first sample at or after its start time.
+        All paths must belong to the controller's path family. A phase's reel
+        rate takes effect at the first simulator step at or after its start
+        time, its path at the first controller sample at or after it.
     wind : WindModel, optional
-        Wind acting on the plant and given to the controller. Default 10 m/s along x.
-    plant : Plant, optional
-        Default: :class:`Plant` with the controller's kite.
+        The *true* wind, acting on the plant and seen by the sensor. Default 10 m/s along x.
+        What the controller is told is the estimator's (by default the measured wind).
+    plant : KitePlant, optional
+        Default: :class:`~kitempfc.system.plants.Plant` with the controller's kite.
     tether_length : float, optional
         Initial tether length [m]; default the kite's.
     duration : float, optional
         Simulated time [s]; default one pass through ``phases``.
     progress : callable ``(k, K)``, optional
-        Called after each sample (for progress bars).
+        Called after each simulator step (for progress bars).
+    sensor : Sensor, optional
+        Default :class:`~kitempfc.sim.components.PerfectSensor`.
+    estimator : Estimator, optional
+        Default :class:`~kitempfc.sim.components.PassThroughEstimator` (measurement and measured wind).
+    actuator : Actuator, optional
+        Default :class:`~kitempfc.sim.components.IdealActuator`.
+    dt : float, optional
+        Simulator step [s], > 0; default the controller's sampling time
+        ``config.dt``, which must be a whole multiple of it: the controller runs
+        every ``round(config.dt / dt)`` steps, its command held in between.
+    tau0 : float, optional
+        Initial virtual-point parameter, passed to ``controller.reset(tau0)``;
+        default the controller's own choice.
+    on_step : callable ``(StepRecord) -> None``, optional
+        Called after every controller step with the step index, time,
+        measurement, estimate and the controller's :class:`StepResult`
+        (before the actuator acts).
     """
     if not phases:
         raise ConfigurationError("phases must contain at least one Phase")
     q = check_state(q0, name="initial state q0").copy()
     wind_model: WindModel = wind if wind is not None else ConstantWind()
-    plant = plant if plant is not None else Plant(controller.kite)
+    plant_ = _component("plant", plant, KitePlant, None, "reset(q0, L0) and advance(u_gamma, *, wind, reel_rate, dt)")
+    plant_obj: KitePlant = plant_ if plant_ is not None else Plant(controller.kite)
+    sensor_obj: Sensor = _component(
+        "sensor", sensor, Sensor, PerfectSensor(), "reset() and measure(t, state, *, reel_rate, wind)"
+    )
+    estimator_obj: Estimator = _component(
+        "estimator", estimator, Estimator, PassThroughEstimator(), "reset() and estimate(measurement, *, command)"
+    )
+    actuator_obj: Actuator = _component(
+        "actuator", actuator, Actuator, IdealActuator(), "reset() and apply(command, dt)"
+    )
     L = v.positive("tether_length", controller.kite.tether_length if tether_length is None else tether_length, unit="m")
-    dt = controller.config.dt
+    T_c = controller.config.dt
+    if dt is None:
+        dt, ratio = T_c, 1
+    else:
+        dt = v.positive("simulator step dt", dt, unit="s")
+        ratio = _controller_ratio(T_c, dt)
     cycle = float(sum(ph.duration for ph in phases))
     total = cycle if duration is None else v.positive("duration", duration, unit="s")
     n = round(total / dt)
@@ -195,8 +312,16 @@ def simulate(
     t_all: NDArray[np.float64] = np.arange(n, dtype=np.float64) * dt
     phase_idx = np.minimum(np.searchsorted(ends, t_all % cycle + 1e-9 * dt, side="right"), len(phases) - 1)
 
-    controller.reset()
-    # preallocated logs (one row per sample); the loop writes scalars into them
+    if tau0 is None:
+        controller.reset()
+    else:
+        controller.reset(v.finite("tau0", tau0))
+    sensor_obj.reset()
+    estimator_obj.reset()
+    actuator_obj.reset()
+    state = plant_obj.reset(q, L)
+    q, L = state
+    # preallocated logs (one row per step); the loop writes scalars into them
     q_log = np.empty((n, 3))
     tau_log = np.empty(n)
     u_log = np.empty((n, 2))
@@ -209,29 +334,62 @@ def simulate(
     time_log = np.empty(n)
     c6d_log = np.empty(n)
     c6e_log = np.empty(n)
+    qm_log = np.empty((n, 3))
+    qe_log = np.empty((n, 3))
+    w_log = np.empty((n, 2))
+    we_log = np.empty((n, 2))
+    ee_log = np.empty((n, 3))
+    ua_log = np.empty(n)
+    sampled_log = np.zeros(n, dtype=bool)
     status: list[str] = []
     fallback: list[str] = []
     E = controller.kite.glide_ratio
     step = controller.step
-    plant_step = plant.step
+    measure = sensor_obj.measure
+    estimate = estimator_obj.estimate
+    apply = actuator_obj.apply
+    advance = plant_obj.advance
     half_pi = math.pi / 2
     active = -1
+    path: Path = phases[0].path
+    # set at k = 0, which always samples, and held until the next sample
+    res: StepResult
+    meas: Measurement
+    est: Estimate
+    command: NDArray[np.float64] | None = None
+    t_c = 0.0
     start = time.perf_counter()
     for k in range(n):
         t = k * dt
         idx = int(phase_idx[k])
         ph = phases[idx]
-        if idx != active:
-            controller.set_path(ph.path)
-            active = idx
         wv = np.asarray(wind_model(t), dtype=float)
         z = ph.reel_rate
-        res: StepResult = step(q, wind=wv, tether_length=L, reel_rate=z)
+        if k % ratio == 0:
+            if idx != active:
+                controller.set_path(ph.path)
+                path = ph.path
+                active = idx
+            meas = measure(t, state, reel_rate=z, wind=wv)
+            est = estimate(meas, command=command)
+            res = step(est.q, wind=est.wind, tether_length=est.L, reel_rate=est.z)
+            command = res.u
+            t_c = t
+            if on_step is not None:
+                on_step(StepRecord(k, t, meas, est, res))
+            tau = res.tau
+            # the controller's error is the true one when it was given the true state
+            e = res.error if est.q is q else path_error(q, path.reference(tau))
+            sampled_log[k] = True
+        else:
+            tau = res.tau + (t - t_c) * float(res.u[0])
+            e = path_error(q, path.reference(tau))
+        ug = apply(float(res.u[1]), dt)
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
         q_log[k] = q
-        tau_log[k] = res.tau
+        tau_log[k] = tau
         u_log[k] = res.u
-        e_log[k] = res.error
+        e_log[k] = e
         L_log[k] = L
         z_log[k] = z
         s_log[k] = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
@@ -242,7 +400,14 @@ def simulate(
         fallback.append(res.fallback)
         c6d_log[k] = res.terminal_6d
         c6e_log[k] = res.terminal_6e
-        q, L = plant_step(q, float(res.u[1]), wind=wv, tether_length=L, reel_rate=z, dt=dt)
+        qm_log[k] = meas.q
+        qe_log[k] = est.q
+        w_log[k] = wv
+        we_log[k] = est.wind
+        ee_log[k] = res.error
+        ua_log[k] = ug
+        state = advance(ug, wind=wv, reel_rate=z, dt=dt)
+        q, L = state
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
         if not (math.isfinite(ga) and 0.0 <= th < half_pi and abs(phi) < half_pi and L > 0):
             raise StateError(
@@ -272,12 +437,11 @@ def simulate(
         wall_time=wall,
         name=name,
         meta=dict(meta or {}),
+        q_measured=qm_log,
+        q_estimated=qe_log,
+        wind=w_log,
+        wind_estimated=we_log,
+        e_estimated=ee_log,
+        u_gamma_applied=ua_log,
+        sampled=sampled_log,
     )
-
-
-def path_reference_error(result: SimulationResult, path_of_sample: Callable[[int], Path]) -> NDArray[np.float64]:
-    """Recompute ``e`` from the recorded ``q`` and ``tau`` (checks / plotting)."""
-    out = np.empty_like(result.q)
-    for k in range(result.t.size):
-        out[k] = path_error(result.q[k], path_of_sample(k).reference(result.tau[k]))
-    return out
