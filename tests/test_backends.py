@@ -308,15 +308,8 @@ def test_rti_respects_bounds_and_tracks_the_path() -> None:
     assert isinstance(ctrl.backend, RTIBackend)
     lb, ub = ctrl.ocp.lbw[ctrl.ocp.u_index], ctrl.ocp.ubw[ctrl.ocp.u_index]
     plans = []
-    solve = ctrl.backend.solve
-
-    def spy(*args):
-        res = solve(*args)
-        plans.append(res.w[ctrl.ocp.u_index])
-        return res
-
-    ctrl.backend.solve = spy
-    res = simulate(ctrl, Q0, [Phase("nominal", path, 15.0)])
+    res = simulate(ctrl, Q0, [Phase("nominal", path, 15.0)], on_step=lambda rec: plans.append(rec.result.u_pred))
+    assert len(plans) == res.t.size
     assert res.success.all()
     assert set(res.status[1:]) == {"rti"}
     assert np.all(res.u[:, 0] >= 0.0) and np.all(np.abs(res.u[:, 1]) <= cfg.u_gamma_max)

@@ -48,9 +48,10 @@ from .._build.codegen import BufferedFunction, compile_functions
 from ..control.mpfc import MPFController
 from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
+from ..sim.interfaces import StepRecord
 from ..sim.scenarios import get_scenario
 from ..sim.simulate import simulate
-from ..solvers import BackendResult, RTIBackend, SQPBackend
+from ..solvers import RTIBackend, SQPBackend
 from ..system.plants import Plant
 
 __all__ = ["add_arguments", "run"]
@@ -79,39 +80,35 @@ def _configs(base: MPFCConfig) -> dict[str, MPFCConfig]:
 
 @dataclass
 class _Probe:
-    """Wraps ``backend.solve`` to collect what the controller does not report."""
+    """Observes every controller step (``simulate``'s ``on_step``) to collect what the result arrays do not hold."""
 
-    backend: Any
+    controller: MPFController
     feedback: list[float] = field(default_factory=list)
     preparation: list[float] = field(default_factory=list)
     plans: list[NDArray[np.float64]] = field(default_factory=list)
     reinit: int = 0
 
     def __post_init__(self) -> None:
-        self._solve = self.backend.solve
-        ocp = self.backend.ocp
-        self._u_idx = ocp.u_index.reshape(-1)
-        self._lb = ocp.lbw[self._u_idx]
-        self._ub = ocp.ubw[self._u_idx]
-        self.backend.solve = self.solve
+        ocp = self.controller.ocp
+        self._lb = ocp.lbw[ocp.u_index]
+        self._ub = ocp.ubw[ocp.u_index]
 
-    def solve(self, *args: Any) -> BackendResult:
-        res = self._solve(*args)
-        if isinstance(self.backend, RTIBackend):
+    def __call__(self, record: StepRecord) -> None:
+        res = record.result
+        backend = self.controller.backend
+        if isinstance(backend, RTIBackend):
             if res.status == "rti":  # a real-time iteration (not a cold start or a re-initialisation)
-                self.feedback.append(self.backend.feedback_time)
-                self.preparation.append(self.backend.preparation_time)
+                self.feedback.append(backend.feedback_time)
+                self.preparation.append(backend.preparation_time)
             else:
                 self.reinit += 1
-        self.plans.append(res.w)  # checked after the run: the probe must not add to the timed step
-        return res
+        self.plans.append(res.u_pred)  # checked after the run: the probe must not add to the timed step
 
     @property
     def u_violation(self) -> float:
         """Largest input-bound violation of the returned plans (finite ones)."""
         worst = 0.0
-        for w in self.plans:
-            u = w[self._u_idx]
+        for u in self.plans:
             if np.all(np.isfinite(u)):
                 worst = max(worst, float(np.max(np.maximum(self._lb - u, 0.0) + np.maximum(u - self._ub, 0.0))))
         return worst
@@ -135,12 +132,14 @@ def _bench_one(name: str, cfg: MPFCConfig, scenario: str, duration: float, reps:
     t0 = time.perf_counter()
     ctrl = MPFController(sc.phases[0].path, sc.kite, cfg)
     build = time.perf_counter() - t0
-    probe = _Probe(ctrl.backend)
+    probe = _Probe(ctrl)
     plant = Plant(sc.kite)
     solve, iters, walls, rms, rms_steady, succ, rti_steps = [], [], [], [], [], [], []
     u_applied_viol = 0.0
     for _ in range(reps):
-        res = simulate(ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, plant=plant, duration=duration, name=name)
+        res = simulate(
+            ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, plant=plant, duration=duration, name=name, on_step=probe
+        )
         solve.append(res.solve_time)
         rti_steps.append(res.solve_time[np.asarray(res.status) == "rti"])  # real-time iterations only
         iters.append(res.iterations)
