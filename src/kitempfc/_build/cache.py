@@ -1,4 +1,6 @@
-"""On-disk cache of compiled shared objects: location, entry layout, safety checks, info, clear, prune.
+"""On-disk cache of compiled shared objects: location, layout, safety checks, info, clear, prune.
+
+The checks themselves are in :mod:`kitempfc._build.cache_checks`.
 
 Location
     ``$KITEMPFC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/kitempfc``, else
