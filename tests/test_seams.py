@@ -211,6 +211,12 @@ def test_a_finer_simulator_step_changes_the_plant_integration_only(
     np.testing.assert_allclose(fine.q[sampled][:50], nominal.q[:50], atol=1e-6)
     np.testing.assert_allclose(fine.tau[sampled][:50], nominal.tau[:50], atol=1e-6)
     assert _rms_after(fine) < 5e-3
+    # solver statistics count controller samples, not simulator steps
+    m_fine, m = k.compute_metrics(fine), k.compute_metrics(nominal)
+    assert m_fine.iterations_mean == pytest.approx(float(np.mean(fine.iterations[sampled])))
+    assert m_fine.iterations_max == int(np.max(fine.iterations[sampled]))
+    assert m_fine.failures == m.failures == 0
+    assert m_fine.solve_median == pytest.approx(float(np.median(fine.solve_time[sampled])))
 
 
 def test_tau0_starts_the_virtual_point_there(ctrl: k.MPFController) -> None:

@@ -336,7 +336,10 @@ def compute_metrics(result: SimulationResult, *, tol: float = DEFAULT_TOL, dwell
     """
     tol_v = _check_tol(tol)
     dwell_v = _check_dwell(dwell)
-    st = result.solve_time
+    # solver statistics over the controller's samples only (held between them when dt < T_c)
+    rows = result.sampled if result.sampled.size == result.t.size and result.sampled.any() else slice(None)
+    st = result.solve_time[rows]
+    iterations = result.iterations[rows]
     pos = position_error(result)
     full = np.linalg.norm(result.e, axis=1)
     starts = [*list(result.phase_starts()), result.t.size]
@@ -368,9 +371,9 @@ def compute_metrics(result: SimulationResult, *, tol: float = DEFAULT_TOL, dwell
         solve_median=float(np.median(st)),
         solve_p99=float(np.percentile(st, 99)),
         solve_max=float(np.max(st)),
-        iterations_mean=float(np.mean(result.iterations)),
-        iterations_max=int(np.max(result.iterations)),
-        failures=int(np.sum(~result.success)),
+        iterations_mean=float(np.mean(iterations)),
+        iterations_max=int(np.max(iterations)),
+        failures=int(np.sum(~result.success[rows])),
         error_final=float(full[-1]),
         position_error_final=float(pos[-1]),
         distance_final=float(dist[-1]),
