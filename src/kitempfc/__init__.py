@@ -7,6 +7,16 @@ from .control.mpfc import MPFController
 from .control.types import StepResult
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
 from .ocp import OCP, MPFCConfig
+from .sim.components import (
+    ActuatorChain,
+    DelayActuator,
+    GaussianNoiseSensor,
+    IdealActuator,
+    PassThroughEstimator,
+    PerfectSensor,
+    RateLimitActuator,
+)
+from .sim.interfaces import Actuator, Estimate, Estimator, KitePlant, Measurement, PlantState, Sensor, StepRecord
 from .sim.scenarios import Scenario, get_scenario, run_scenario, scenario_names
 from .sim.simulate import Phase, SimulationResult, simulate
 from .solvers import IpoptOptions, RTIOptions, SolverOptions, SQPOptions
@@ -19,29 +29,44 @@ __version__ = "0.1.0"
 
 __all__ = [
     "OCP",
+    "Actuator",
+    "ActuatorChain",
     "ConfigurationError",
     "ConstantWind",
+    "DelayActuator",
+    "Estimate",
+    "Estimator",
     "FieldController",
     "FieldResult",
+    "GaussianNoiseSensor",
     "GustyWind",
+    "IdealActuator",
     "IpoptOptions",
     "KiteMPFCError",
     "KiteParameters",
+    "KitePlant",
     "MPFCConfig",
     "MPFController",
+    "Measurement",
+    "PassThroughEstimator",
     "Path",
     "PathAssumptionError",
     "PathFamily",
+    "PerfectSensor",
     "Phase",
     "Plant",
+    "PlantState",
     "RTIOptions",
+    "RateLimitActuator",
     "RunMetrics",
     "SQPOptions",
     "Scenario",
+    "Sensor",
     "SimulationResult",
     "SolverError",
     "SolverOptions",
     "StateError",
+    "StepRecord",
     "StepResult",
     "__version__",
     "check_state",

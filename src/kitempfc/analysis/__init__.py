@@ -1,0 +1,1 @@
+"""Analysis of runs: metrics, figures, reports."""

@@ -1,0 +1,1 @@
+"""The system: kite model, wind, reference paths and plants."""
