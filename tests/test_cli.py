@@ -44,6 +44,7 @@ def test_run_writes_outputs(tmp_path, capsys):
     assert (tmp_path / "no-terminal_states.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_reproduce_subset(tmp_path):
     """The installed console script runs (here on a short subset via the module entry)."""
     proc = subprocess.run(

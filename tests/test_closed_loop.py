@@ -70,6 +70,7 @@ def test_metrics_consistent(nominal):
     assert not m.stalled and not m.aliasing
 
 
+@pytest.mark.slow
 def test_pumping_cycle_recovers_after_each_switch():
     """The full pumping-cycle scenario (2 cycles, 3 path switches) recovers after every switch."""
     res = run_scenario("pumping-cycle")

@@ -189,6 +189,7 @@ def test_fallback_policy_used_on_failure():
     np.testing.assert_allclose(res.u, [0.7, -1.5])
 
 
+@pytest.mark.slow
 def test_multi_start_never_worse_than_single_guesses():
     """The default cold start keeps the least-cost converged optimum of its three guesses."""
     rng = np.random.default_rng(0)

@@ -78,6 +78,7 @@ def test_problem_data_definitions(path):
 
 
 # ------------------------------------------------------- closed form vs NLP
+@pytest.mark.slow
 def test_closed_form_matches_ipopt_on_a_sample(verify_module):
     """The checks of benchmarks/verify_field.py on a small sample (120 points, 4 IPOPT starts)."""
     reports = verify_module.verify(points=120, seed=7, starts=4, progress=False, jobs=1)

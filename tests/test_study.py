@@ -110,6 +110,7 @@ def test_run_one_vector_field():
     assert row["left_Q"] == 0 and math.isfinite(row["t_conv"]) and row["failed_steps"] == 0
 
 
+@pytest.mark.slow
 def test_study_end_to_end_tiny(tmp_path):
     ap = argparse.ArgumentParser()
     add_arguments(ap)

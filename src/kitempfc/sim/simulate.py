@@ -41,7 +41,7 @@ from ..control.types import ClosedLoopController, StepResult
 from ..errors import ConfigurationError, StateError
 from ..system.model import check_state, speed
 from ..system.paths import Path, path_error
-from ..system.plants import KitePlant, Plant
+from ..system.plants import KitePlant, Plant, PlantState
 from ..system.wind import ConstantWind, WindModel
 from .components import IdealActuator, PassThroughEstimator, PerfectSensor
 from .interfaces import Actuator, Estimate, Estimator, Measurement, Sensor, StepRecord
@@ -280,12 +280,57 @@ def simulate(
         measurement, estimate and the controller's :class:`StepResult`
         (before the actuator acts).
     """
+    setup = _setup(controller, q0, phases, wind, plant, tether_length, duration, sensor, estimator, actuator, dt)
+    if tau0 is None:
+        controller.reset()
+    else:
+        controller.reset(v.finite("tau0", tau0))
+    setup.sensor.reset()
+    setup.estimator.reset()
+    setup.actuator.reset()
+    state = setup.plant.reset(setup.q0, setup.L0)
+    log = _Log(setup.n)
+    start = time.perf_counter()
+    _run_loop(controller, phases, setup, state, log, on_step, progress)
+    wall = time.perf_counter() - start
+    return log.result(setup, phases, wall, name, meta)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """The validated components and time grid of one run."""
+
+    q0: NDArray[np.float64]
+    L0: float
+    wind: WindModel
+    plant: KitePlant
+    sensor: Sensor
+    estimator: Estimator
+    actuator: Actuator
+    dt: float
+    ratio: int  # simulator steps per controller sample
+    n: int
+    t: NDArray[np.float64]
+    phase_idx: NDArray[np.intp]
+
+
+def _setup(
+    controller: ClosedLoopController,
+    q0: ArrayLike,
+    phases: Sequence[Phase],
+    wind: WindModel | None,
+    plant: KitePlant | None,
+    tether_length: float | None,
+    duration: float | None,
+    sensor: Sensor | None,
+    estimator: Estimator | None,
+    actuator: Actuator | None,
+    dt: float | None,
+) -> _Setup:
     if not phases:
         raise ConfigurationError("phases must contain at least one Phase")
     q = check_state(q0, name="initial state q0").copy()
-    wind_model: WindModel = wind if wind is not None else ConstantWind()
     plant_ = _component("plant", plant, KitePlant, None, "reset(q0, L0) and advance(u_gamma, *, wind, reel_rate, dt)")
-    plant_obj: KitePlant = plant_ if plant_ is not None else Plant(controller.kite)
     sensor_obj: Sensor = _component(
         "sensor", sensor, Sensor, PerfectSensor(), "reset() and measure(t, state, *, reel_rate, wind)"
     )
@@ -311,44 +356,100 @@ def simulate(
     # phase of every sample, vectorised (the same arithmetic as per sample: t = k dt, t mod cycle)
     t_all: NDArray[np.float64] = np.arange(n, dtype=np.float64) * dt
     phase_idx = np.minimum(np.searchsorted(ends, t_all % cycle + 1e-9 * dt, side="right"), len(phases) - 1)
+    return _Setup(
+        q0=q,
+        L0=L,
+        wind=wind if wind is not None else ConstantWind(),
+        plant=plant_ if plant_ is not None else Plant(controller.kite),
+        sensor=sensor_obj,
+        estimator=estimator_obj,
+        actuator=actuator_obj,
+        dt=dt,
+        ratio=ratio,
+        n=n,
+        t=t_all,
+        phase_idx=phase_idx,
+    )
 
-    if tau0 is None:
-        controller.reset()
-    else:
-        controller.reset(v.finite("tau0", tau0))
-    sensor_obj.reset()
-    estimator_obj.reset()
-    actuator_obj.reset()
-    state = plant_obj.reset(q, L)
+
+class _Log:
+    """Preallocated per-step logs (one row per simulator step); the loop writes scalars into them."""
+
+    def __init__(self, n: int) -> None:
+        self.q = np.empty((n, 3))
+        self.tau = np.empty(n)
+        self.u = np.empty((n, 2))
+        self.e = np.empty((n, 3))
+        self.L = np.empty(n)
+        self.z = np.empty(n)
+        self.s = np.empty(n)
+        self.success = np.empty(n, dtype=bool)
+        self.iterations = np.empty(n, dtype=np.int64)
+        self.solve_time = np.empty(n)
+        self.c6d = np.empty(n)
+        self.c6e = np.empty(n)
+        self.q_measured = np.empty((n, 3))
+        self.q_estimated = np.empty((n, 3))
+        self.wind = np.empty((n, 2))
+        self.wind_estimated = np.empty((n, 2))
+        self.e_estimated = np.empty((n, 3))
+        self.u_applied = np.empty(n)
+        self.sampled = np.zeros(n, dtype=bool)
+        self.status: list[str] = []
+        self.fallback: list[str] = []
+
+    def result(
+        self, setup: _Setup, phases: Sequence[Phase], wall: float, name: str, meta: dict[str, Any] | None
+    ) -> SimulationResult:
+        return SimulationResult(
+            t=setup.t,
+            q=self.q,
+            tau=self.tau,
+            u=self.u,
+            e=self.e,
+            L=self.L,
+            z=self.z,
+            s=self.s,
+            phase=setup.phase_idx.astype(np.int64),
+            success=self.success,
+            iterations=self.iterations,
+            solve_time=self.solve_time,
+            status=tuple(self.status),
+            fallback=tuple(self.fallback),
+            terminal_6d=self.c6d,
+            terminal_6e=self.c6e,
+            phases=tuple(phases),
+            wall_time=wall,
+            name=name,
+            meta=dict(meta or {}),
+            q_measured=self.q_measured,
+            q_estimated=self.q_estimated,
+            wind=self.wind,
+            wind_estimated=self.wind_estimated,
+            e_estimated=self.e_estimated,
+            u_gamma_applied=self.u_applied,
+            sampled=self.sampled,
+        )
+
+
+def _run_loop(
+    controller: ClosedLoopController,
+    phases: Sequence[Phase],
+    setup: _Setup,
+    state: PlantState,
+    log: _Log,
+    on_step: Callable[[StepRecord], None] | None,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """The closed loop, step by step, into ``log`` (hot path: locals, scalar maths)."""
     q, L = state
-    # preallocated logs (one row per step); the loop writes scalars into them
-    q_log = np.empty((n, 3))
-    tau_log = np.empty(n)
-    u_log = np.empty((n, 2))
-    e_log = np.empty((n, 3))
-    L_log = np.empty(n)
-    z_log = np.empty(n)
-    s_log = np.empty(n)
-    success_log = np.empty(n, dtype=bool)
-    iter_log = np.empty(n, dtype=np.int64)
-    time_log = np.empty(n)
-    c6d_log = np.empty(n)
-    c6e_log = np.empty(n)
-    qm_log = np.empty((n, 3))
-    qe_log = np.empty((n, 3))
-    w_log = np.empty((n, 2))
-    we_log = np.empty((n, 2))
-    ee_log = np.empty((n, 3))
-    ua_log = np.empty(n)
-    sampled_log = np.zeros(n, dtype=bool)
-    status: list[str] = []
-    fallback: list[str] = []
+    dt, ratio, n, phase_idx, wind_model = setup.dt, setup.ratio, setup.n, setup.phase_idx, setup.wind
     E = controller.kite.glide_ratio
     step = controller.step
-    measure = sensor_obj.measure
-    estimate = estimator_obj.estimate
-    apply = actuator_obj.apply
-    advance = plant_obj.advance
+    measure = setup.sensor.measure
+    estimate = setup.estimator.estimate
+    apply = setup.actuator.apply
+    advance = setup.plant.advance
     half_pi = math.pi / 2
     active = -1
     path: Path = phases[0].path
@@ -358,7 +459,6 @@ def simulate(
     est: Estimate
     command: NDArray[np.float64] | None = None
     t_c = 0.0
-    start = time.perf_counter()
     for k in range(n):
         t = k * dt
         idx = int(phase_idx[k])
@@ -380,32 +480,32 @@ def simulate(
             tau = res.tau
             # the controller's error is the true one when it was given the true state
             e = res.error if est.q is q else path_error(q, path.reference(tau))
-            sampled_log[k] = True
+            log.sampled[k] = True
         else:
             tau = res.tau + (t - t_c) * float(res.u[0])
             e = path_error(q, path.reference(tau))
         ug = apply(float(res.u[1]), dt)
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
-        q_log[k] = q
-        tau_log[k] = tau
-        u_log[k] = res.u
-        e_log[k] = e
-        L_log[k] = L
-        z_log[k] = z
-        s_log[k] = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
-        success_log[k] = res.success
-        iter_log[k] = res.iterations
-        time_log[k] = res.solve_time
-        status.append(res.status)
-        fallback.append(res.fallback)
-        c6d_log[k] = res.terminal_6d
-        c6e_log[k] = res.terminal_6e
-        qm_log[k] = meas.q
-        qe_log[k] = est.q
-        w_log[k] = wv
-        we_log[k] = est.wind
-        ee_log[k] = res.error
-        ua_log[k] = ug
+        log.q[k] = q
+        log.tau[k] = tau
+        log.u[k] = res.u
+        log.e[k] = e
+        log.L[k] = L
+        log.z[k] = z
+        log.s[k] = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
+        log.success[k] = res.success
+        log.iterations[k] = res.iterations
+        log.solve_time[k] = res.solve_time
+        log.status.append(res.status)
+        log.fallback.append(res.fallback)
+        log.c6d[k] = res.terminal_6d
+        log.c6e[k] = res.terminal_6e
+        log.q_measured[k] = meas.q
+        log.q_estimated[k] = est.q
+        log.wind[k] = wv
+        log.wind_estimated[k] = est.wind
+        log.e_estimated[k] = res.error
+        log.u_applied[k] = ug
         state = advance(ug, wind=wv, reel_rate=z, dt=dt)
         q, L = state
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
@@ -415,33 +515,3 @@ def simulate(
             )
         if progress is not None:
             progress(k + 1, n)
-    wall = time.perf_counter() - start
-    return SimulationResult(
-        t=t_all,
-        q=q_log,
-        tau=tau_log,
-        u=u_log,
-        e=e_log,
-        L=L_log,
-        z=z_log,
-        s=s_log,
-        phase=phase_idx.astype(np.int64),
-        success=success_log,
-        iterations=iter_log,
-        solve_time=time_log,
-        status=tuple(status),
-        fallback=tuple(fallback),
-        terminal_6d=c6d_log,
-        terminal_6e=c6e_log,
-        phases=tuple(phases),
-        wall_time=wall,
-        name=name,
-        meta=dict(meta or {}),
-        q_measured=qm_log,
-        q_estimated=qe_log,
-        wind=w_log,
-        wind_estimated=we_log,
-        e_estimated=ee_log,
-        u_gamma_applied=ua_log,
-        sampled=sampled_log,
-    )
