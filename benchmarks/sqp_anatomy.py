@@ -32,16 +32,16 @@ from kitempfc.system import model
 def _active_sets(duration: float) -> None:
     sc = scenarios.get_scenario("nominal")
     ctrl = MPFController(sc.phases[0].path, sc.kite, sc.config, solver=SQPOptions(c_loop=False))
-    qp = ctrl.backend.qp  # type: ignore[attr-defined]
-    la, lx = qp.qp.outputs[2], qp.qp.outputs[3]
+    ws = ctrl.backend.workspace  # type: ignore[attr-defined]
+    la, lx = ws.qp_lam_a, ws.qp_lam_x
     patterns: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
-    solve = qp.qp.eval
+    solve = ws.qp.eval
 
     def spy() -> None:
         solve()
         patterns.append((tuple(np.sign(la).astype(int)), tuple(np.sign(lx).astype(int))))
 
-    qp.qp.eval = spy
+    ws.qp.eval = spy
     simulate(ctrl, np.asarray(sc.q0), sc.phases, wind=sc.wind, duration=duration)
     same = sum(a == b for a, b in itertools.pairwise(patterns))
     print(f"QPs: {len(patterns)}; same active set as the QP before: {same} ({same / (len(patterns) - 1):.1%})")

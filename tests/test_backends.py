@@ -126,13 +126,13 @@ def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tupl
     primal infeasibility ~1e-5 of the terminal rows (norms ~1e2). The QP must meet every row of the
     linearisation to far below the KKT tolerance."""
     be = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family), k.SQPOptions(fallback="none"))
-    qp = be.qp
+    ws = be.workspace
     for w0, p, lx, lg in nominal_problems:
-        qp.w[:], qp.p[:], qp.lam_x[:], qp.lam_g[:] = w0, p, lx, lg
-        qp.prep.eval()
-        qp.qp.eval()
-        r = qp.A @ qp.qp_x
-        assert np.all(r >= qp.lbA - 1e-7) and np.all(r <= qp.ubA + 1e-7)
+        ws.w[:], ws.p[:], ws.lam_x[:], ws.lam_g[:] = w0, p, lx, lg
+        ws.prep.eval()
+        ws.qp.eval()
+        r = ws.A @ ws.qp_x
+        assert np.all(r >= ws.lbA - 1e-7) and np.all(r <= ws.ubA + 1e-7)
 
 
 def test_fast_state_validation_matches_check_state() -> None:
@@ -184,10 +184,10 @@ def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.M
         "c-hot": {},
     }.items():
         ctrl = k.MPFController(k.lemniscate(), solver=k.SQPOptions(**opts))
-        assert (ctrl.backend.qp.loop is None) == (name == "python"), ctrl.backend.qp.loop_reason
+        assert (ctrl.backend.workspace.loop is None) == (name == "python"), ctrl.backend.workspace.loop_reason
         runs[name] = simulate(ctrl, Q0, [Phase("nominal", k.lemniscate(), 3.0)])
         if name == "c-hot":
-            attempts, accepted = ctrl.backend.qp.loop.hot_start_stats()
+            attempts, accepted = ctrl.backend.workspace.loop.hot_start_stats()
             assert attempts > 100 and accepted > 0.3 * attempts  # the active set often carries over (3 s transient)
     a, b, h = runs["python"], runs["c"], runs["c-hot"]
     assert np.array_equal(a.iterations, b.iterations)
@@ -199,8 +199,8 @@ def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.M
     # without compilation there is no C loop, and the reason says why
     monkeypatch.setenv("KITEMPFC_CC", "none")
     interp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family))
-    assert interp.qp.loop is None
-    assert "not compiled" in interp.qp.loop_reason
+    assert interp.workspace.loop is None
+    assert "not compiled" in interp.workspace.loop_reason
 
 
 def test_a_rerun_with_the_same_controller_repeats_the_closed_loop_exactly() -> None:
@@ -217,14 +217,14 @@ def test_a_rerun_with_the_same_controller_repeats_the_closed_loop_exactly() -> N
 
 def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     """If the loop / DAQP part does not build, only the loop falls back to Python."""
-    import kitempfc.solvers.sqp.condensing as sqp_mod
+    import kitempfc.solvers.sqp.compiled as compiled_mod
 
     monkeypatch.setenv("KITEMPFC_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(sqp_mod, "daqp_build_flags", lambda: ("-I/nonexistent", "/nonexistent/libdaqpstat.a"))
-    qp = sqp_mod.CondensedQP(OCP(k.MPFCConfig(), k.lemniscate().family), "gauss-newton")
-    assert qp.loop is None
-    assert "building the C loop failed" in qp.loop_reason
-    assert qp.report.mode == "compiled"
+    monkeypatch.setattr(compiled_mod, "daqp_build_flags", lambda: ("-I/nonexistent", "/nonexistent/libdaqpstat.a"))
+    ws = compiled_mod.build_sqp(OCP(k.MPFCConfig(), k.lemniscate().family), "gauss-newton")
+    assert ws.loop is None
+    assert "building the C loop failed" in ws.loop_reason
+    assert ws.report.mode == "compiled"
 
 
 def test_compiled_sqp_loops_release_their_memory_slots() -> None:
@@ -233,10 +233,10 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
 
     from kitempfc.solvers.sqp.cloop import CompiledLoop
 
-    qp = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family)).qp
-    loop = qp.loop
+    ws = SQPBackend(OCP(k.MPFCConfig(), k.lemniscate().family)).workspace
+    loop = ws.loop
     assert loop is not None
-    args = (loop._so_path, loop._prefix, *loop._keep[:2], loop._keep[3])
+    args = (loop._so_path, loop._prefix, loop.buffers)
     for _ in range(70):
         extra = CompiledLoop(*args)
         assert extra.ok, extra.reason
@@ -245,7 +245,7 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
     for _ in range(2):  # fill the free slots (other loops of this process may hold some), then free them
         alive = [CompiledLoop(*args) for _ in range(64)]
         n_ok = sum(x.ok for x in alive)
-        assert 0 < n_ok <= 63  # qp.loop holds one slot
+        assert 0 < n_ok <= 63  # ws.loop holds one slot
         assert [x.ok for x in alive] == [True] * n_ok + [False] * (64 - n_ok)
         assert "CASADI_MAX_NUM_THREADS" in alive[-1].reason
         del alive

@@ -207,20 +207,20 @@ def _floor(n: int) -> dict[str, Any]:
     ctrl = MPFController(sc.phases[0].path, sc.kite, MPFCConfig(), solver=SQPOptions())
     res = simulate(ctrl, np.asarray(sc.q0), sc.phases, duration=10.0)
     be: SQPBackend = ctrl.backend  # type: ignore[assignment]
-    qp = be.qp
-    # qp.w / qp.p / the multipliers hold the last (converged) solve of the run
-    prep_t = _timeit(qp.prep.eval, n)
-    qp_t = _timeit(qp.qp.eval, n)
-    exp_t = _timeit(qp.expand.eval, n)
+    ws = be.workspace
+    # ws.w / ws.p / the multipliers hold the last (converged) solve of the run
+    prep_t = _timeit(ws.prep.eval, n)
+    qp_t = _timeit(ws.qp.eval, n)
+    exp_t = _timeit(ws.expand.eval, n)
     # the same NLP functions without condensing: f, g, grad f, jac g (compiled the same way)
-    ocp = qp.ocp
+    ocp = ws.ocp
     f_plain = ca.Function(
         "kmpfc_fg", [ocp.w, ocp.p], [ocp.J, ocp.g, ca.gradient(ocp.J, ocp.w), ca.jacobian(ocp.g, ocp.w)]
     )
     (f_fast,), rep = compile_functions([f_plain], "kmpfc_fg")
     bf = BufferedFunction(f_fast)
-    bf.inputs[0][:] = qp.w
-    bf.inputs[1][:] = qp.p
+    bf.inputs[0][:] = ws.w
+    bf.inputs[1][:] = ws.p
     fg_t = _timeit(bf.eval, n)
     per_iter = prep_t + qp_t + exp_t
     it = float(np.median(res.iterations[1:]))

@@ -8,19 +8,19 @@ iteration), ``solver=IpoptOptions()`` (the paper's solver).
 from .base import Backend, BackendResult
 from .ipopt import IpoptBackend, IpoptOptions
 from .registry import BACKENDS, SolverOptions, make_backend, register_backend
-from .sqp import CondensedQP, RTIBackend, RTIOptions, SQPBackend, SQPOptions
+from .sqp import RTIBackend, RTIOptions, SQPBackend, SQPOptions, SQPWorkspace
 
 __all__ = [
     "BACKENDS",
     "Backend",
     "BackendResult",
-    "CondensedQP",
     "IpoptBackend",
     "IpoptOptions",
     "RTIBackend",
     "RTIOptions",
     "SQPBackend",
     "SQPOptions",
+    "SQPWorkspace",
     "SolverOptions",
     "make_backend",
     "register_backend",

@@ -27,7 +27,7 @@ class SQPOptions:
         multipliers needed; linear convergence, ~7-8 iterations per warm-started step).
         ``"gauss-newton-terminal"`` adds the exact curvature of (6d), (6e); ``"exact"``
         is the Hessian of the Lagrangian. Both are made positive definite by
-        :meth:`CondensedQP.convexify` and are currently *slower* on this problem
+        :class:`~kitempfc.solvers.sqp.convexify.Convexifier` and are currently *slower* on this problem
         (see ``docs/performance.md``). RTI always uses Gauss–Newton.
     tol : float
         KKT tolerance (infinity norm of stationarity, primal infeasibility and

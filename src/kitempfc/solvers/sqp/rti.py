@@ -5,16 +5,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..._build.codegen import CompileReport
 from ...errors import ConfigurationError, SolverError
 from ...ocp import NU, NX, OCP
 from ..base import BackendResult
 from .backend import SQPBackend
-from .condensing import CondensedQP
+from .compiled import build_sqp
 from .options import RTIOptions
 
 __all__ = ["RTIBackend"]
@@ -46,6 +46,12 @@ class RTIBackend:
     ----------
     ocp : OCP
     options : RTIOptions, optional
+
+    Attributes
+    ----------
+    workspace : SQPWorkspace
+        The compiled Gauss–Newton SQP functions with sensitivities, shared with the converged
+        SQP of the re-initialisations.
     """
 
     name = "rti"
@@ -57,7 +63,7 @@ class RTIBackend:
             raise ConfigurationError(f"RTIBackend needs RTIOptions, got {type(rti).__name__}")
         self.rti_options = rti
         self.options = rti.sqp
-        self.qp = CondensedQP(
+        ws = build_sqp(
             ocp,
             "gauss-newton",
             regularization=self.options.regularization,
@@ -65,22 +71,18 @@ class RTIBackend:
             compile=self.options.compile,
             qp_primal_tol=self.options.qp_primal_tol,
         )
+        self.workspace = ws
         # converged GN-SQP on the same compiled functions, for cold starts and path switches. Without
         # the exact-Hessian second stage: after the path switches of the pumping cycle it converged to
         # another local minimum than IPOPT, and RTI tracked the new path worse from there (RMS error of
         # the run +35 %, docs/performance.md); these steps are rare and not real-time iterations.
-        self._init = SQPBackend(ocp, self.options, condensed=self.qp, second_stage=False)
-        q, o = self.qp, self.qp.o
-        po = q.prep.outputs
+        self._init = SQPBackend(ocp, self.options, workspace=ws, second_stage=False)
         n_p = ocp.layout.size
         self._w_u0 = np.zeros(NU)
-        if self.qp.fb is None:  # pragma: no cover - built with sensitivities=True
-            raise SolverError("RTI needs the feedback function of the condensed QP")
-        self._fb = self.qp.fb
-        if self.qp.m_update is None:  # pragma: no cover - built with sensitivities=True
-            raise SolverError("RTI needs the m-update function of the condensed QP")
-        self._mu = self.qp.m_update
-        self._m = po[o["m"]]
+        if ws.feedback is None or ws.m_update is None:  # pragma: no cover - built with sensitivities=True
+            raise SolverError("RTI needs the feedback and m-update functions of the SQP workspace")
+        self._fb = ws.feedback
+        self._mu = ws.m_update
         self._p_prep = np.zeros(n_p)
         self._prepared = False
         self._path_slice = ocp.layout.path
@@ -101,22 +103,22 @@ class RTIBackend:
         self.preparation_time = math.nan
 
     @property
-    def compile_report(self) -> Any:
-        """:class:`~kitempfc._build.codegen.CompileReport` of the RTI functions."""
-        return self.qp.report
+    def compile_report(self) -> CompileReport:
+        """How the RTI functions were obtained (compiled, cached or interpreted)."""
+        return self.workspace.report
 
     def prepare(self, w: NDArray[np.float64], p: NDArray[np.float64]) -> None:
         """Linearise and condense at ``(w, p)`` (preparation phase)."""
-        q = self.qp
-        q.w[:] = w
-        q.p[:] = p
-        q.prep.eval()
+        ws = self.workspace
+        ws.w[:] = w
+        ws.p[:] = p
+        ws.prep.eval()
         fb_in = self._fb.inputs
         fb_in[1][:] = p
-        fb_in[2][:] = q.gvec
-        fb_in[3][:] = q.lbA
-        fb_in[4][:] = q.ubA
-        self._mu.inputs[2][:] = self._m  # m0
+        fb_in[2][:] = ws.g
+        fb_in[3][:] = ws.lbA
+        fb_in[4][:] = ws.ubA
+        self._mu.inputs[2][:] = ws.m  # m0
         self._p_prep[:] = p
         self._w_u0[:] = w[self._u0]
         self._prepared = True
@@ -131,18 +133,6 @@ class RTIBackend:
         path = self._path_slice
         return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
 
-    def feedback(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Correct the prepared QP for ``p``, solve it, return the applied input ``u_0`` (feedback phase).
-
-        Two compiled calls: the first-order update of the QP vectors (written in place into
-        the QP's inputs) and the QP itself.
-        """
-        fb = self._fb
-        fb.inputs[0][:] = p
-        fb.eval()
-        self.qp.qp.eval()
-        return self._w_u0 + self.qp.qp_x[:NU]
-
     def solve(
         self,
         w0: NDArray[np.float64],
@@ -150,7 +140,7 @@ class RTIBackend:
         lam_x0: NDArray[np.float64] | None,
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
-        q = self.qp
+        ws = self.workspace
         path = self._path_slice
         cold = lam_x0 is None or lam_g0 is None or not self._prepared
         if cold or p[path].tobytes() != self._p_prep[path].tobytes():
@@ -165,15 +155,16 @@ class RTIBackend:
                 res = replace(res, status=f"rti-reinit:{res.status}")
             return res
         t0 = time.perf_counter()
-        self._fb.inputs[0][:] = p  # feedback phase, as in :meth:`feedback` (u_0 is read from w below)
+        # feedback phase: the QP vectors corrected for p in place, the QP solved (u_0 is read from w below)
+        self._fb.inputs[0][:] = p
         self._fb.eval()
-        q.qp.eval()
+        ws.qp.eval()
         t1 = time.perf_counter()
-        ok = math.isfinite(q.qp_cost[0])
+        ok = math.isfinite(ws.qp_cost[0])
         # expansion of the full step (m corrected for p as well), then the next preparation
         self._mu.eval()
-        q.expand.eval()
-        w = q.w_new.copy()
+        ws.expand.eval()
+        w = ws.w_new.copy()
         w[self._x0_slice] = p[self._x0_slice]
         # the QP meets the input bounds to its tolerance (~1e-9); make them exact
         u = w[self._u_all]
@@ -182,8 +173,8 @@ class RTIBackend:
         w[self._u_all] = u
         res = BackendResult(
             w=w,
-            lam_x=q.lam_x_new.copy(),
-            lam_g=q.lam_g_new.copy(),
+            lam_x=ws.lam_x_new.copy(),
+            lam_g=ws.lam_g_new.copy(),
             cost=math.nan,
             success=ok,
             status="rti" if ok else "rti-qp-failed",
