@@ -6,6 +6,7 @@
  *   KMPFC_LOOP    prefix of the exported symbols (KMPFC_LOOP_new, ..._run, ...)
  *   KMPFC_PREP    linearisation + condensing       KMPFC_QP      the DAQP QP
  *   KMPFC_EXPAND  dual recovery + primal update    KMPFC_MERIT   merit terms at a trial point
+ * cloop_hotqp.c (the hot-started QP) precedes this file in the translation unit.
  * The structs below are the ABI with Python (mirrored by ctypes.Structure classes in cloop.py,
  * whose sizes are checked against KMPFC_LOOP_sizeof at load): change both together.
  *
@@ -89,9 +90,9 @@ typedef struct {
   const casadi_real *m_f, *m_v;
   casadi_real *best_w, *best_lam_x, *best_lam_g;
   casadi_real *dz, *w_old, *lam_g_old, *lam_x_old;
-  /* QP data (prep outputs) and results */
-  const casadi_real *qh, *qg, *qa, *qlba, *quba, *qlbx, *qubx;
-  casadi_real *qx, *qlam_a, *qlam_x, *qcost;
+  /* the QP (data: prep outputs; results: QP outputs) and the hot start (cloop_hotqp.c) */
+  kl_qp qp_view;
+  kl_hot hot;
   casadi_real *hw; /* hot-start workspace */
   long long n_hot, n_hot_ok;
 } kl_loop;
@@ -217,17 +218,19 @@ CASADI_SYMBOL_EXPORT void *KL_API(_new)(const kmpfc_loop_setup *s) {
   L->w_trial = (casadi_real *)s->merit_in[0];
   L->m_f = s->merit_out[0];
   L->m_v = s->merit_out[1];
-  L->qh = s->qp_in[s->qp_h];
-  L->qg = s->qp_in[s->qp_g];
-  L->qa = s->qp_in[s->qp_a];
-  L->qlba = s->qp_in[s->qp_lba];
-  L->quba = s->qp_in[s->qp_uba];
-  L->qlbx = s->qp_in[s->qp_lbx];
-  L->qubx = s->qp_in[s->qp_ubx];
-  L->qx = s->qp_out[s->qp_x];
-  L->qcost = s->qp_out[s->qp_cost];
-  L->qlam_a = s->qp_out[s->qp_lam_a];
-  L->qlam_x = s->qp_out[s->qp_lam_x];
+  L->qp_view.n = n;
+  L->qp_view.m = m;
+  L->qp_view.H = s->qp_in[s->qp_h];
+  L->qp_view.g = s->qp_in[s->qp_g];
+  L->qp_view.A = s->qp_in[s->qp_a];
+  L->qp_view.lba = s->qp_in[s->qp_lba];
+  L->qp_view.uba = s->qp_in[s->qp_uba];
+  L->qp_view.lbx = s->qp_in[s->qp_lbx];
+  L->qp_view.ubx = s->qp_in[s->qp_ubx];
+  L->qp_view.x = s->qp_out[s->qp_x];
+  L->qp_view.cost = s->qp_out[s->qp_cost];
+  L->qp_view.lam_a = s->qp_out[s->qp_lam_a];
+  L->qp_view.lam_x = s->qp_out[s->qp_lam_x];
   L->best_w = s->best_w;
   L->best_lam_x = s->best_lam_x;
   L->best_lam_g = s->best_lam_g;
@@ -235,200 +238,20 @@ CASADI_SYMBOL_EXPORT void *KL_API(_new)(const kmpfc_loop_setup *s) {
   L->w_old = (casadi_real *)calloc((size_t)L->n_w, sizeof(casadi_real));
   L->lam_x_old = (casadi_real *)calloc((size_t)L->n_w, sizeof(casadi_real));
   L->lam_g_old = (casadi_real *)calloc(L->n_g > 0 ? (size_t)L->n_g : 1, sizeof(casadi_real));
-  /* H_FF and its factor, Y (n x m), S (m x m), vectors, index arrays */
-  L->hw = (casadi_real *)calloc((size_t)(2 * n * n + 2 * m * m + n * m + 8 * (n + m) + 8), sizeof(casadi_real));
+  L->hw = (casadi_real *)calloc(kl_hot_work_size(n, m), sizeof(casadi_real));
   if (!L->dz || !L->w_old || !L->lam_x_old || !L->lam_g_old || !L->hw) {
     KL_API(_free)(L);
     return 0;
   }
+  kl_hot_init(&L->hot, n, m, L->hw);
   return (void *)L;
-}
-
-/* In-place Cholesky of the leading n x n block of the column-major S (leading dimension ld);
- * returns 0 if not positive definite. Lower factor in the lower triangle. */
-static int kl_chol(casadi_real *S, casadi_int n, casadi_int ld) {
-  casadi_int i, j, k;
-  for (j = 0; j < n; ++j) {
-    double d = S[j + j * ld];
-    for (k = 0; k < j; ++k) d -= S[j + k * ld] * S[j + k * ld];
-    if (!(d > 0.0)) return 0;
-    d = sqrt(d);
-    S[j + j * ld] = d;
-    for (i = j + 1; i < n; ++i) {
-      double v = S[i + j * ld];
-      for (k = 0; k < j; ++k) v -= S[i + k * ld] * S[j + k * ld];
-      S[i + j * ld] = v / d;
-    }
-  }
-  return 1;
-}
-
-/* Solve L y = b (forward) and L' y = b (backward) in place, L from kl_chol. */
-static void kl_fwd(const casadi_real *Lf, casadi_int n, casadi_int ld, casadi_real *b) {
-  casadi_int i, k;
-  for (i = 0; i < n; ++i) {
-    double v = b[i];
-    for (k = 0; k < i; ++k) v -= Lf[i + k * ld] * b[k];
-    b[i] = v / Lf[i + i * ld];
-  }
-}
-
-static void kl_bwd(const casadi_real *Lf, casadi_int n, casadi_int ld, casadi_real *b) {
-  casadi_int i, k;
-  for (i = n - 1; i >= 0; --i) {
-    double v = b[i];
-    for (k = i + 1; k < n; ++k) v -= Lf[k + i * ld] * b[k];
-    b[i] = v / Lf[i + i * ld];
-  }
-}
-
-/* Largest QP handled by the hot start (its sign arrays are on the stack). */
-#define KL_HOT_MAX 64
-
-/* Hot-started QP: solve the QP's KKT system with the working set of the last QP's multipliers
- * (their signs: + upper bound active, - lower bound active) as equalities, then check the result
- * for primal feasibility of every other row and bound and the signs of the new multipliers. If
- * both hold it is the (unique: H is positive definite) solution of the convex QP and is written
- * to the QP's outputs, what DAQP returns up to rounding; otherwise 0 is returned, the outputs
- * other than the bound multipliers are untouched, and the caller solves the QP with DAQP. */
-static int kl_hot_qp(kl_loop *L) {
-  const casadi_int n = L->n_u, m = L->n_a;
-  const casadi_real *H = L->qh, *g = L->qg, *A = L->qa;
-  casadi_real *x = L->qx, *la = L->qlam_a, *lx = L->qlam_x;
-  casadi_real *w = L->hw;
-  casadi_real *HF = w; /* H_FF, then its Cholesky factor */
-  casadi_real *Y = (w += n * n); /* L^-1 A_WF' */
-  casadi_real *S = (w += n * m); /* Y'Y, then its factor */
-  casadi_real *r = (w += m * m); /* rhs, then z, then x_F */
-  casadi_real *mu = (w += n);
-  casadi_real *xb = (w += m); /* x (bound values on B) */
-  casadi_int *F = (casadi_int *)(void *)(w += n); /* free variables */
-  casadi_int *Wr = (casadi_int *)(void *)(w += n); /* working rows */
-  signed char sx[KL_HOT_MAX], sa[KL_HOT_MAX];
-  casadi_int nF = 0, nW = 0, i, j, k, a, b;
-  double cost;
-  if (n > KL_HOT_MAX || m > KL_HOT_MAX) return 0;
-  for (j = 0; j < n; ++j) {
-    sx[j] = lx[j] > 0.0 ? 1 : (lx[j] < 0.0 ? -1 : 0);
-    if (sx[j] > 0) {
-      if (!isfinite(L->qubx[j])) return 0;
-      xb[j] = L->qubx[j];
-    } else if (sx[j] < 0) {
-      if (!isfinite(L->qlbx[j])) return 0;
-      xb[j] = L->qlbx[j];
-    } else {
-      xb[j] = 0.0;
-      F[nF++] = j;
-    }
-  }
-  for (i = 0; i < m; ++i) {
-    sa[i] = la[i] > 0.0 ? 1 : (la[i] < 0.0 ? -1 : 0);
-    if (sa[i] > 0 && !isfinite(L->quba[i])) return 0;
-    if (sa[i] < 0 && !isfinite(L->qlba[i])) return 0;
-    if (sa[i]) Wr[nW++] = i;
-  }
-  if (nW > nF) return 0;
-  /* H_FF and r = -(g_F + H_FB x_B) */
-  for (b = 0; b < nF; ++b) {
-    casadi_int jb = F[b];
-    for (a = 0; a < nF; ++a) HF[a + b * nF] = H[F[a] + jb * n];
-  }
-  for (a = 0; a < nF; ++a) {
-    casadi_int ja = F[a];
-    double v = g[ja];
-    for (j = 0; j < n; ++j)
-      if (sx[j]) v += H[ja + j * n] * xb[j];
-    r[a] = -v;
-  }
-  if (!kl_chol(HF, nF, nF)) return 0;
-  kl_fwd(HF, nF, nF, r); /* z */
-  for (k = 0; k < nW; ++k) {
-    casadi_int row = Wr[k];
-    casadi_real *y = Y + k * nF;
-    for (a = 0; a < nF; ++a) y[a] = A[row + F[a] * m];
-    kl_fwd(HF, nF, nF, y);
-  }
-  for (k = 0; k < nW; ++k) {
-    casadi_int row = Wr[k];
-    double c = sa[row] > 0 ? L->quba[row] : L->qlba[row];
-    double v;
-    for (j = 0; j < n; ++j)
-      if (sx[j]) c -= A[row + j * m] * xb[j];
-    v = -c;
-    for (a = 0; a < nF; ++a) v += Y[a + k * nF] * r[a];
-    mu[k] = v;
-    for (b = 0; b <= k; ++b) {
-      double s2 = 0.0;
-      for (a = 0; a < nF; ++a) s2 += Y[a + k * nF] * Y[a + b * nF];
-      S[k + b * nW] = s2;
-      S[b + k * nW] = s2;
-    }
-  }
-  if (nW > 0) {
-    if (!kl_chol(S, nW, nW)) return 0;
-    kl_fwd(S, nW, nW, mu);
-    kl_bwd(S, nW, nW, mu);
-    for (a = 0; a < nF; ++a) {
-      double v = r[a];
-      for (k = 0; k < nW; ++k) v -= Y[a + k * nF] * mu[k];
-      r[a] = v;
-    }
-  }
-  kl_bwd(HF, nF, nF, r); /* x_F */
-  for (a = 0; a < nF; ++a) xb[F[a]] = r[a];
-  /* dual signs of the working rows */
-  for (k = 0; k < nW; ++k) {
-    casadi_int row = Wr[k];
-    if (L->qlba[row] == L->quba[row]) continue;
-    if ((sa[row] > 0 && mu[k] < 0.0) || (sa[row] < 0 && mu[k] > 0.0)) return 0;
-  }
-  /* primal feasibility of the other rows and of the free variables (DAQP's tolerance, on rows
-   * normalised by their norm) */
-  for (i = 0; i < m; ++i) {
-    double v = 0.0, nrm = 0.0, tol;
-    if (sa[i]) continue;
-    for (j = 0; j < n; ++j) {
-      v += A[i + j * m] * xb[j];
-      nrm += A[i + j * m] * A[i + j * m];
-    }
-    tol = 1e-10 * (nrm > 1.0 ? sqrt(nrm) : 1.0);
-    if (v > L->quba[i] + tol || v < L->qlba[i] - tol) return 0;
-  }
-  for (a = 0; a < nF; ++a) {
-    casadi_int ja = F[a];
-    if (xb[ja] > L->qubx[ja] + 1e-10 || xb[ja] < L->qlbx[ja] - 1e-10) return 0;
-  }
-  /* multipliers of the fixed variables: -(H x + g + A_W' mu) on B, with the right signs */
-  for (j = 0; j < n; ++j) {
-    double v = 0.0;
-    if (sx[j]) {
-      v = g[j];
-      for (i = 0; i < n; ++i) v += H[j + i * n] * xb[i];
-      for (k = 0; k < nW; ++k) v += A[Wr[k] + j * m] * mu[k];
-      v = -v;
-      if (L->qlbx[j] != L->qubx[j] && ((sx[j] > 0 && v < 0.0) || (sx[j] < 0 && v > 0.0))) return 0;
-    }
-    lx[j] = v;
-  }
-  /* accepted: write x, lam_a, cost */
-  cost = 0.0;
-  for (j = 0; j < n; ++j) {
-    double hx = 0.0;
-    for (i = 0; i < n; ++i) hx += H[j + i * n] * xb[i];
-    cost += xb[j] * (0.5 * hx + g[j]);
-    x[j] = xb[j];
-  }
-  for (i = 0; i < m; ++i) la[i] = 0.0;
-  for (k = 0; k < nW; ++k) la[Wr[k]] = mu[k];
-  L->qcost[0] = cost;
-  return 1;
 }
 
 /* The QP step of an iteration: the hot start if asked for, DAQP if it is not asked for or rejects. */
 static void kl_solve_qp(kl_loop *L, long long hot_start) {
   if (hot_start) {
     ++L->n_hot;
-    if (kl_hot_qp(L)) {
+    if (kl_hot_qp(&L->qp_view, &L->hot)) {
       ++L->n_hot_ok;
       return;
     }
@@ -441,7 +264,7 @@ static void kl_solve_qp(kl_loop *L, long long hot_start) {
  * iteration does (hot start, then DAQP if rejected). */
 CASADI_SYMBOL_EXPORT int KL_API(_solve_qp)(void *handle, int mode) {
   kl_loop *L = (kl_loop *)handle;
-  if (mode == 1) return kl_hot_qp(L);
+  if (mode == 1) return kl_hot_qp(&L->qp_view, &L->hot);
   if (mode == 2) {
     kl_solve_qp(L, 1);
     return 1;
@@ -551,7 +374,7 @@ CASADI_SYMBOL_EXPORT int KL_API(_run)(void *handle, const kmpfc_loop_options *op
       return 2;
     }
     kl_solve_qp(L, opts->hot_start);
-    if (!isfinite(L->qcost[0])) {
+    if (!isfinite(L->qp_view.cost[0])) {
       kl_finish(out, L, 3, it, err, best_err);
       return 3;
     }

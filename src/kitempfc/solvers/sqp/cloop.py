@@ -1,13 +1,14 @@
-"""The Gauss–Newton SQP loop in C (``cloop.c``, package data) and its :mod:`ctypes` binding.
+"""The Gauss–Newton SQP loop in C (``cloop.c``, ``cloop_hotqp.c``: package data) and its ctypes binding.
 
 :func:`~kitempfc.solvers.sqp.iteration.python_iterations` runs one SQP iteration as three
 compiled calls (``prep``, the DAQP QP, ``expand``) plus a few lines of Python (convergence
 test, best-iterate bookkeeping, the non-monotone line search, the copies of the iterate).
-``cloop.c`` is the *same* loop in C. :mod:`kitempfc.solvers.sqp.compiled` appends it to the
-generated code of the SQP functions (one translation unit, one cached shared object; the names
-of the generated functions are passed as ``-D`` macros, see :func:`loop_build`), and
-:class:`CompiledLoop` calls it on the numpy buffers of the
-:class:`~kitempfc.solvers.sqp.workspace.SQPWorkspace`, one foreign call per solve.
+``cloop.c`` is the *same* loop in C, ``cloop_hotqp.c`` its hot-started QP.
+:mod:`kitempfc.solvers.sqp.compiled` appends both to the generated code of the SQP functions
+(one translation unit, one cached shared object; the names of the generated functions are
+passed as ``-D`` macros, see :func:`loop_build`), and :class:`CompiledLoop` calls the loop on
+the numpy buffers of the :class:`~kitempfc.solvers.sqp.workspace.SQPWorkspace`, one foreign
+call per solve.
 
 The C loop performs the same floating-point operations in the same order as the Python loop
 (the functions it calls are the same generated code), so both give the same iterates;
@@ -112,9 +113,14 @@ class LoopABIError(KiteMPFCError):
     """The compiled loop's structs differ from their :mod:`ctypes` mirrors."""
 
 
+#: The C files of the loop (package data), in the order they are appended to the generated code.
+LOOP_FILES = ("cloop_hotqp.c", "cloop.c")
+
+
 def loop_source() -> str:
-    """The text of ``cloop.c`` (package data)."""
-    return resources.files(__package__).joinpath("cloop.c").read_text()
+    """The text of the loop's C files (:data:`LOOP_FILES`), one after the other."""
+    root = resources.files(__package__)
+    return "".join(root.joinpath(name).read_text() for name in LOOP_FILES)
 
 
 def loop_build(prefix: str, prep: str, qp: str, expand: str, merit: str) -> tuple[str, tuple[str, ...]]:
