@@ -40,17 +40,12 @@ from importlib import resources
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import KiteMPFCError
+from ...errors import ConfigurationError, KiteMPFCError
 
 __all__ = ["STATES", "CompiledLoop", "LoopOptions", "LoopOutcome", "LoopResult", "LoopSetup", "loop_build"]
 
 #: Return codes of the C loop (same meaning as the state of the Python iterations).
 STATES = {0: "converged", 1: "max-iter", 2: "stalled", 3: "qp-failed"}
-
-#: Warnings CasADi's generated code (and DAQP's headers it includes) may emit under ``-Wall -Wextra``.
-#: They are silenced for the generated part only: ``cloop_prelude.h`` (given with ``-include``,
-#: so it precedes the generated code) pushes them off, and ``cloop.c`` starts with the pop.
-GENERATED_CODE_WARNINGS = ("-Wunused-parameter",)
 
 _PP = ctypes.POINTER(ctypes.c_void_p)
 _LL = ctypes.c_longlong
@@ -126,8 +121,9 @@ def loop_source() -> str:
 def loop_build(prefix: str, prep: str, qp: str, expand: str, merit: str) -> tuple[str, tuple[str, ...]]:
     """``(extra_source, extra_flags)`` to compile the loop with the generated functions of these names.
 
-    The source starts by restoring the warnings that the prelude switched off for the generated
-    code; the flags name the functions (``-DKMPFC_...``) and turn warnings into errors.
+    The flags name the functions (``-DKMPFC_...``), turn warnings into errors, and include
+    ``cloop_prelude.h`` before the generated code: it switches off the warnings CasADi's
+    generated code emits; the source starts by switching them on again for the loop.
     """
     prelude = resources.files(__package__).joinpath("cloop_prelude.h")
     with resources.as_file(prelude) as path:
@@ -251,7 +247,9 @@ class CompiledLoop:
         The hot start takes its working set from the QP's multiplier outputs (the last QP's).
         """
         if mode not in (0, 1, 2):
-            raise KiteMPFCError(f"solve_qp mode must be 0 (DAQP), 1 (hot start) or 2 (hot start, DAQP), got {mode!r}")
+            raise ConfigurationError(
+                f"solve_qp mode must be 0 (DAQP), 1 (hot start) or 2 (hot start, then DAQP), got {mode!r}"
+            )
         return int(self._solve_qp(ctypes.c_void_p(self._handle), mode))
 
     def __del__(self) -> None:
