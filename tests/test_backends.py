@@ -170,6 +170,7 @@ def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], mo
         SQPBackend(OCP(k.MPFCConfig(), fam), k.SQPOptions(compile="always"))
 
 
+@pytest.mark.slow
 def test_compiled_sqp_loop_gives_the_python_loops_iterates(monkeypatch: pytest.MonkeyPatch) -> None:
     """The C loop (kitempfc.solvers.sqp.cloop) runs the same algorithm: same closed loop, step for step.
 
@@ -215,6 +216,7 @@ def test_a_rerun_with_the_same_controller_repeats_the_closed_loop_exactly() -> N
     assert any(st.startswith("exact-hessian") for st in a.status[1:])  # the path switch used the exact stage
 
 
+@pytest.mark.slow
 def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     """If the loop / DAQP part does not build, only the loop falls back to Python."""
     import kitempfc.solvers.sqp.compiled as compiled_mod
@@ -227,6 +229,7 @@ def test_a_failing_c_loop_build_keeps_the_compiled_sqp(tmp_path, monkeypatch: py
     assert ws.report.mode == "compiled"
 
 
+@pytest.mark.slow
 def test_compiled_sqp_loops_release_their_memory_slots() -> None:
     """More loops than the generated QP's memory slots (64), created and dropped in turn."""
     import gc
@@ -252,6 +255,7 @@ def test_compiled_sqp_loops_release_their_memory_slots() -> None:
         gc.collect()
 
 
+@pytest.mark.slow
 def test_cold_solver_sqp_finds_the_ipopt_cold_start_minimum_without_ipopt() -> None:
     """Default cold_solver="sqp": from the scenarios' initial state the plan of cold_solver="ipopt", no IPOPT."""
     path = k.lemniscate()
@@ -400,6 +404,7 @@ def test_buffered_function_matches_plain_call() -> None:
         BufferedFunction(f, [np.zeros(2)])
 
 
+@pytest.mark.slow
 def test_bench_quick_smoke(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
     import argparse
     import json
