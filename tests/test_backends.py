@@ -284,6 +284,8 @@ def test_solver_is_chosen_by_its_option_object() -> None:
     # the IPOPT fallback reuses the SQP's transcription and is built on first need only
     sqp = make_backend(ocp, k.SQPOptions())
     assert isinstance(sqp, SQPBackend) and sqp._ipopt is None
+    fb = sqp.build_fallback()  # for real-time use: built before the run, not inside a solve
+    assert isinstance(fb, IpoptBackend) and sqp.build_fallback() is fb and fb.ocp is sqp.ocp
 
 
 def test_problem_and_solver_options_are_frozen_and_hashable() -> None:

@@ -130,6 +130,8 @@ def _bench_one(
     cfg = cfg.replace(prediction=sc.config.prediction)
     t0 = time.perf_counter()
     ctrl = MPFController(sc.phases[0].path, sc.kite, cfg, solver=solver)
+    if isinstance(ctrl.backend, (SQPBackend, RTIBackend)) and ctrl.backend.options.fallback == "ipopt":
+        ctrl.backend.build_fallback()  # as a real-time user would: no solve pays for the build
     build = time.perf_counter() - t0
     probe = _Probe(ctrl)
     plant = Plant(sc.kite)

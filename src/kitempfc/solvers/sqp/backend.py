@@ -105,6 +105,16 @@ class SQPBackend:
         """How the SQP functions were obtained (compiled, cached or interpreted)."""
         return self.workspace.report
 
+    def build_fallback(self) -> IpoptBackend:
+        """Build the IPOPT fallback now (it is otherwise built at its first use, inside a solve).
+
+        It uses the same transcription, IPOPT's default options and the SQP's compile mode. Call it
+        before a timed or real-time run so that no solve pays for the build.
+        """
+        if self._ipopt is None:
+            self._ipopt = IpoptBackend(self.ocp, IpoptOptions(compile=self.options.compile))
+        return self._ipopt
+
     def _fallback(
         self,
         w0: NDArray[np.float64],
@@ -125,18 +135,16 @@ class SQPBackend:
                 status=reason,
                 iterations=iterations,
             )
-        if self._ipopt is None:
-            # the same transcription, IPOPT's defaults, the SQP's compile mode
-            self._ipopt = IpoptBackend(self.ocp, IpoptOptions(compile=self.options.compile))
+        ipopt = self.build_fallback()
         self.n_fallbacks += 1
         best = self._best
         if best.err < 1e-2 and self._use_duals:
             # the SQP got close: IPOPT warm started from its best iterate needs few iterations
-            res = self._ipopt.solve(best.w, p, best.lam_x, best.lam_g)
+            res = ipopt.solve(best.w, p, best.lam_x, best.lam_g)
             if not res.success:
-                res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
+                res = ipopt.solve(w0, p, lam_x0, lam_g0)
         else:
-            res = self._ipopt.solve(w0, p, lam_x0, lam_g0)
+            res = ipopt.solve(w0, p, lam_x0, lam_g0)
         w = res.w.copy()
         w[self._u_idx] = np.clip(w[self._u_idx], self._u_lb, self._u_ub)  # IPOPT relaxes bounds by ~1e-8
         return BackendResult(

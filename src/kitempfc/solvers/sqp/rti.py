@@ -133,6 +133,10 @@ class RTIBackend:
         path = self._path_slice
         return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
 
+    def build_fallback(self) -> None:
+        """Build the IPOPT fallback of the converged SQP used at cold starts and path switches now."""
+        self._init.build_fallback()
+
     def solve(
         self,
         w0: NDArray[np.float64],
