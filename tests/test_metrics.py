@@ -265,3 +265,9 @@ def test_metrics_report_and_study_do_not_import_matplotlib():
         "sys.exit(int('matplotlib' in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_import_kitempfc_loads_neither_matplotlib_nor_tqdm():
+    code = "import sys, kitempfc\nprint(sorted(m for m in ('matplotlib', 'tqdm') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.strip() == "[]"
