@@ -1,20 +1,126 @@
-"""Command-line interface: ``kitempfc run | reproduce | list | bench | study | cache``."""
+"""Command-line interface: ``kitempfc run | reproduce | list | bench | study | cache``.
+
+Errors are one line on stderr, ``kitempfc: error: ...``, with exit status 2: bad
+arguments (argparse's own errors included, see :class:`_Parser`), a
+:class:`~kitempfc.errors.KiteMPFCError` and an ``OSError`` (e.g. on writing the
+results). SIGINT ends a command with one line and status 130, SIGTERM with status
+143; results are written through :class:`kitempfc.analysis.report.ResultsDir`, so
+an interrupted command leaves its output directory as it was.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import math
 import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path as FsPath
+from types import FrameType
+from typing import NoReturn
 
 from tqdm import tqdm
 
 from .errors import KiteMPFCError
 from .sim.scenarios import SCENARIOS, get_scenario, scenario_names
 
-__all__ = ["build_parser", "main"]
+__all__ = ["MAX_DURATION_S", "build_parser", "duration_arg", "int_arg", "main", "positive_float_arg"]
+
+#: Upper bound of ``--duration`` [s]: the simulator preallocates its logs for the whole run
+#: (a few hundred bytes per step), so the bound keeps a run within memory and within hours.
+MAX_DURATION_S = 1e5
+#: Help of the ``--overwrite`` option of the commands writing results.
+OVERWRITE_HELP = "replace the results of an earlier command in the output directory (refused without this option)"
+#: Exit statuses.
+EXIT_ERROR = 2
+EXIT_SIGINT = 128 + signal.SIGINT
+EXIT_SIGTERM = 128 + signal.SIGTERM
+
+
+def _one_line(text: str) -> str:
+    """``text`` with line breaks and other unprintable characters escaped."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
+def _error(message: str) -> int:
+    print(f"kitempfc: error: {_one_line(message)}", file=sys.stderr)
+    return EXIT_ERROR
+
+
+def _float(text: str, rule: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}, not a number") from None
+
+
+def duration_arg(text: str) -> float:
+    """``type=`` of a duration option: a finite number of seconds, ``0 < S <= MAX_DURATION_S``."""
+    rule = f"a finite number of seconds, 0 < S <= {MAX_DURATION_S:g}"
+    value = _float(text, rule)
+    if not (math.isfinite(value) and 0 < value <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
+    return value
+
+
+def positive_float_arg(text: str) -> float:
+    """``type=`` of an option taking a finite number > 0."""
+    rule = "a finite number > 0"
+    value = _float(text, rule)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
+    return value
+
+
+def int_arg(low: int, high: int) -> Callable[[str], int]:
+    """``type=`` of an option taking a whole number ``low <= n <= high``."""
+    rule = f"a whole number, {low} <= n <= {high}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
+        return value
+
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument parser whose errors are one line, ``kitempfc: error: MESSAGE (see 'PROG --help')``, status 2.
+
+    argparse's own format (the usage, then ``PROG: error: MESSAGE``) is replaced so that
+    every error of the command has the same one-line form.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_ERROR, f"kitempfc: error: {_one_line(message)} (see '{self.prog} --help')\n")
+
+
+class _Terminated(BaseException):
+    """Raised in the main thread by SIGTERM, so that clean-up code runs."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def _progress(enabled: bool) -> Callable[[str, int], Callable[[int, int], None]] | None:
@@ -43,23 +149,28 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .analysis.metrics import compute_metrics
-    from .analysis.report import write_summary
+    from .analysis.report import ResultsDir, write_summary
+    from .errors import ConfigurationError
 
     sc = get_scenario(args.scenario)
     duration = args.duration if args.duration is not None else sc.duration
+    if duration < sc.config.dt:
+        raise ConfigurationError(
+            f"--duration must be at least one sample of scenario {sc.name}, dt = {sc.config.dt:g} s; got {duration:g}"
+        )
+    target = ResultsDir(args.out, overwrite=args.overwrite, command=f"run {sc.name}")  # checked before the run
     factory = _progress(not args.no_progress)
     cb = factory(sc.name, round(duration / sc.config.dt)) if factory else None
     res = sc.run(duration=duration, progress=cb)
-    out = FsPath(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    res.write_csv(out / f"{sc.name}.csv")
-    m = compute_metrics(res)
-    write_summary([m], out)
-    if not args.no_plots:
-        from .analysis import plotting
+    with target.staging() as tmp:
+        res.write_csv(tmp / f"{sc.name}.csv")
+        write_summary([compute_metrics(res)], tmp)
+        if not args.no_plots:
+            from .analysis import plotting
 
-        plotting.save(plotting.plot_flight(res), out / f"{sc.name}_flight.png")
-        plotting.save(plotting.plot_states(res), out / f"{sc.name}_states.png")
+            plotting.save(plotting.plot_flight(res), tmp / f"{sc.name}_flight.png")
+            plotting.save(plotting.plot_states(res), tmp / f"{sc.name}_states.png")
+    out = FsPath(args.out)
     print((out / "summary.md").read_text(), end="")
     print(f"time series: {out / (sc.name + '.csv')}")
     return 0
@@ -68,8 +179,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .analysis.report import reproduce
 
+    reproduce(
+        args.out,
+        names=args.scenarios or None,
+        progress_factory=_progress(not args.no_progress),
+        overwrite=args.overwrite,
+    )
     out = FsPath(args.out)
-    reproduce(out, names=args.scenarios or None, progress_factory=_progress(not args.no_progress))
     print((out / "summary.md").read_text(), end="")
     print(f"figures and tables written to {out}/")
     return 0
@@ -104,8 +220,10 @@ def _size(n: int) -> str:
 
 def _cmd_cache_info(args: argparse.Namespace) -> int:
     from ._build import cache
+    from ._build.codegen import compiler_status
 
     st = cache.info()
+    compiler, why = compiler_status()
     bound_source = f"from {cache.ENV_MAX_BYTES}" if os.environ.get(cache.ENV_MAX_BYTES, "").strip() else "default"
     print(f"cache directory: {st.directory}{'' if st.exists else ' (does not exist yet)'}")
     print(f"entries:         {st.entries}")
@@ -115,6 +233,10 @@ def _cmd_cache_info(args: argparse.Namespace) -> int:
         print(f"failing checks:  {st.failing} entries (never loaded; removed by pruning or 'cache clear')")
     if st.foreign:
         print(f"other users':    {st.foreign} entries (never loaded, not removed by 'cache clear')")
+    if compiler is not None:
+        print(f"C compiler:      {compiler}")
+    else:
+        print(f"C compiler:      none ({why}; the solvers run interpreted, install gcc or set CC)")
     if st.safe:
         print("safety checks:   passed")
     else:
@@ -134,7 +256,7 @@ def _cmd_cache_clear(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``kitempfc`` command."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kitempfc",
         description="Model predictive path-following control of kites (Diwale, Faulwasser, Jones, IFAC 2017).",
     )
@@ -146,9 +268,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run one scenario and write its time series and metrics")
     p.add_argument("scenario", metavar="SCENARIO", help=f"scenario name, one of: {', '.join(scenario_names())}")
     p.add_argument(
-        "--duration", type=float, default=None, metavar="S", help="simulated time in seconds (default: the scenario's)"
+        "--duration",
+        type=duration_arg,
+        default=None,
+        metavar="S",
+        help=f"simulated time in seconds, at most {MAX_DURATION_S:g} (default: the scenario's)",
     )
     p.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
+    p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     p.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
     p.add_argument("--no-plots", action="store_true", help="do not write SCENARIO_flight.png and SCENARIO_states.png")
     p.set_defaults(func=_cmd_run)
@@ -159,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
         "summary.csv, summary.md and one CSV per run",
     )
     p.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
+    p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     p.add_argument("--scenarios", nargs="*", metavar="SCENARIO", help="only these scenarios (default: all four)")
     p.add_argument("--no-progress", action="store_true", help="do not show progress bars")
     p.set_defaults(func=_cmd_reproduce)
@@ -188,22 +316,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``kitempfc`` command; returns the exit status."""
-    parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if extra and not getattr(args, "unavailable", False):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if getattr(args, "scenario", None) is not None and args.command == "run" and args.scenario not in SCENARIOS:
-        parser.error(f"unknown scenario {args.scenario!r}; valid scenarios: {', '.join(scenario_names())}")
-    if args.command == "reproduce" and args.scenarios:
-        bad = [s for s in args.scenarios if s not in SCENARIOS]
-        if bad:
-            parser.error(f"unknown scenario(s) {', '.join(bad)}; valid scenarios: {', '.join(scenario_names())}")
+    """Entry point of the ``kitempfc`` command; returns the exit status.
+
+    Argument errors raise ``SystemExit(2)`` after printing one line (argparse's convention).
+    """
     try:
-        return int(args.func(args))
+        with _sigterm_raises():
+            parser = build_parser()
+            args, extra = parser.parse_known_args(argv)
+            if extra and not getattr(args, "unavailable", False):
+                parser.error(f"unrecognized arguments: {' '.join(extra)}")
+            if getattr(args, "scenario", None) is not None and args.command == "run" and args.scenario not in SCENARIOS:
+                parser.error(f"unknown scenario {args.scenario!r}; valid scenarios: {', '.join(scenario_names())}")
+            if args.command == "reproduce" and args.scenarios:
+                bad = ", ".join(repr(s) for s in args.scenarios if s not in SCENARIOS)
+                if bad:
+                    parser.error(f"unknown scenario(s) {bad}; valid scenarios: {', '.join(scenario_names())}")
+            return int(args.func(args))
     except KiteMPFCError as exc:
-        print(f"kitempfc: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(str(exc))
+    except OSError as exc:
+        return _error(str(exc) if exc.filename is None else f"{exc.strerror or exc}: {exc.filename}")
+    except KeyboardInterrupt:
+        print("kitempfc: interrupted (SIGINT); no partial results were written", file=sys.stderr)
+        return EXIT_SIGINT
+    except _Terminated:
+        print("kitempfc: terminated (SIGTERM); no partial results were written", file=sys.stderr)
+        return EXIT_SIGTERM
 
 
 if __name__ == "__main__":  # pragma: no cover

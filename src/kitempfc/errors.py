@@ -2,8 +2,9 @@
 
 Every error raised on purpose by the library derives from :class:`KiteMPFCError`.
 Input-validation errors also derive from :class:`ValueError` so that generic
-``except ValueError`` handlers keep working. :class:`CacheWarning` is a warning,
-not an error: the library carries on (it rebuilds the refused code privately).
+``except ValueError`` handlers keep working. :class:`CacheWarning` and
+:class:`PerformanceWarning` are warnings, not errors: the library carries on (it
+rebuilds the refused code privately; it evaluates the functions interpreted).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ __all__ = [
     "ConfigurationError",
     "KiteMPFCError",
     "PathAssumptionError",
+    "PerformanceWarning",
     "SolverError",
     "StateError",
 ]
@@ -57,4 +59,12 @@ class CacheWarning(UserWarning):
 
     The message names the path and the failed check; the code is rebuilt privately
     (see :mod:`kitempfc._build.cache`).
+    """
+
+
+class PerformanceWarning(UserWarning):
+    """The library works, but much slower than it could: the solvers' functions run interpreted.
+
+    Issued once per process when no C compiler is found (or compiling fails); the
+    message says how to get the compiled code (install a C compiler, set ``CC``).
     """

@@ -15,7 +15,9 @@ loaded: it is rebuilt privately, with a :class:`~kitempfc.errors.CacheWarning`.
 
 Without a working compiler (or with ``compile="never"``) the original
 functions are returned unchanged: CasADi then evaluates them with its virtual
-machine, which is slower but gives the same numbers.
+machine, which is slower but gives the same numbers. In ``"auto"`` mode, the
+first function left interpreted for want of a compiler (or because compiling
+failed) issues one :class:`~kitempfc.errors.PerformanceWarning` per process.
 
 :class:`BufferedFunction` evaluates a CasADi function through
 ``Function.buffer()`` on preallocated numpy arrays, avoiding the argument
@@ -31,6 +33,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,10 +43,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import ConfigurationError
+from ..errors import ConfigurationError, PerformanceWarning
 from .cache import cache_dir, obtain
 
-__all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "find_compiler"]
+__all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "compiler_status", "find_compiler"]
 
 CompileMode = Literal["auto", "always", "never"]
 COMPILE_MODES = ("auto", "always", "never")
@@ -69,6 +72,37 @@ def find_compiler() -> str | None:
         if found:
             return found
     return None
+
+
+def compiler_status() -> tuple[str | None, str]:
+    """``(compiler, "")`` from :func:`find_compiler`, or ``(None, why no compiler is used)``."""
+    found = find_compiler()
+    if found is not None:
+        return found, ""
+    for env in ("KITEMPFC_CC", "CC"):
+        value = os.environ.get(env)
+        if value:
+            if value.lower() in ("none", "0", "false"):
+                return None, f"compilation disabled by {env}={value}"
+            return None, f"{env}={value} is not an executable on PATH, and no gcc, cc or clang is"
+    return None, "no gcc, cc or clang on PATH"
+
+
+_WARNED_INTERPRETED = False
+
+
+def _warn_interpreted(why: str) -> None:
+    """One :class:`PerformanceWarning` per process that the solvers run interpreted."""
+    global _WARNED_INTERPRETED
+    if _WARNED_INTERPRETED:
+        return
+    _WARNED_INTERPRETED = True
+    warnings.warn(
+        f"{why}: the solvers' functions run interpreted by CasADi's virtual machine, several times slower "
+        "than compiled (same results); install a C compiler (e.g. gcc) or set CC or KITEMPFC_CC to one",
+        PerformanceWarning,
+        stacklevel=3,
+    )
 
 
 @dataclass(frozen=True)
@@ -152,11 +186,12 @@ def compile_functions(
     funcs = list(functions)
     if mode == "never":
         return funcs, CompileReport("interpreted", reason="compilation disabled (compile='never')")
-    compiler = find_compiler()
+    compiler, why = compiler_status()
     if compiler is None:
         if mode == "always":
-            raise ConfigurationError("compile='always' but no C compiler was found (set CC or KITEMPFC_CC)")
-        return funcs, CompileReport("interpreted", reason="no C compiler found")
+            raise ConfigurationError(f"compile='always' but no C compiler was found ({why}; set CC or KITEMPFC_CC)")
+        _warn_interpreted(f"no C compiler found ({why})")
+        return funcs, CompileReport("interpreted", reason=f"no C compiler found ({why})")
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in [*funcs, *extra_functions]:
         cg.add(f)
@@ -183,6 +218,7 @@ def compile_functions(
     except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
         if mode == "always":
             raise ConfigurationError(f"compiling {name}.c with {compiler} failed: {exc}") from exc
+        _warn_interpreted(f"compiling {name}.c with {compiler} failed")
         return funcs, CompileReport("interpreted", key=key, reason=f"compilation failed: {exc}")
     so_path = got.path
     report_mode = "compiled" if got.built else "cached"

@@ -1,18 +1,43 @@
-"""Reproduction of the paper's §5: run all scenarios, write figures and summary tables."""
+"""Reproduction of the paper's §5: run all scenarios, write figures and summary tables.
+
+Also the output-directory policy shared by the commands that write results
+(``kitempfc run``, ``reproduce``, ``bench`` and ``study``), :class:`ResultsDir`:
+
+* ``--out DIR`` may be a new directory, an existing one without kitempfc results,
+  or one holding the results of an earlier command, which are replaced only with
+  ``overwrite`` (``--overwrite``); anything else (a file, a path under a file, a
+  directory that cannot be written) is refused before any work.
+* Results are written into a hidden staging directory and moved into ``DIR`` only
+  when the command has finished, the old results (and only they) removed first:
+  ``DIR`` never holds a mix of two runs, and an interrupted command leaves it as it
+  was. A staging directory left by a killed process is named ``.kitempfc-partial-*``
+  and is never read.
+* The last file written is the manifest :data:`MANIFEST`, listing the results.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
+import json
 import math
-from collections.abc import Callable, Sequence
+import os
+import secrets
+import shutil
+import signal
+import stat
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path as FsPath
+from types import FrameType
 
 from ..errors import ConfigurationError
 from ..sim.scenarios import get_scenario, scenario_names
 from ..sim.simulate import SimulationResult
 from .metrics import RunMetrics, compute_metrics
 
-__all__ = ["SUMMARY_COLUMNS", "reproduce", "write_summary"]
+__all__ = ["MANIFEST", "SUMMARY_COLUMNS", "ResultsDir", "reproduce", "write_summary"]
 
 #: Columns of summary.csv / summary.md: (field, header, format).
 SUMMARY_COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -90,27 +115,223 @@ def write_summary(metrics: Sequence[RunMetrics], out: FsPath) -> None:
 
 
 def reproduce(
-    out: FsPath,
+    out: str | os.PathLike[str],
     *,
     names: Sequence[str] | None = None,
     progress_factory: Callable[[str, int], Callable[[int, int], None]] | None = None,
+    overwrite: bool = False,
 ) -> dict[str, SimulationResult]:
-    """Run the scenarios, write figures 2-4, the summary and each run's CSV to ``out``."""
+    """Run the scenarios, write figures 2-4, the summary and each run's CSV to ``out``.
+
+    ``out`` follows the policy of :class:`ResultsDir`: it is checked before the
+    first run (earlier results in it are replaced only with ``overwrite=True``) and
+    the results appear in it only once all of them are written.
+    """
     from . import plotting  # matplotlib only when figures are drawn
 
-    out.mkdir(parents=True, exist_ok=True)
+    chosen = list(names or scenario_names())
+    scenarios = [get_scenario(name) for name in chosen]  # unknown names fail before any run
+    target = ResultsDir(out, overwrite=overwrite)
     results: dict[str, SimulationResult] = {}
-    for name in names or scenario_names():
-        sc = get_scenario(name)
-        steps = round(sc.duration / sc.config.dt)
-        cb = progress_factory(name, steps) if progress_factory else None
-        res = sc.run(progress=cb)
-        res.write_csv(out / f"{name}.csv")
-        results[name] = res
-    metrics = [compute_metrics(r) for r in results.values()]
-    write_summary(metrics, out)
-    flight = results.get("pumping-cycle") or next(iter(results.values()))
-    plotting.save(plotting.plot_flight(flight), out / "fig2_flight.png")
-    plotting.save(plotting.plot_states(flight), out / "fig3_states.png")
-    plotting.save(plotting.plot_errors(results), out / "fig4_errors.png")
+    with target.staging() as tmp:
+        for sc in scenarios:
+            steps = round(sc.duration / sc.config.dt)
+            cb = progress_factory(sc.name, steps) if progress_factory else None
+            res = sc.run(progress=cb)
+            res.write_csv(tmp / f"{sc.name}.csv")
+            results[sc.name] = res
+        metrics = [compute_metrics(r) for r in results.values()]
+        write_summary(metrics, tmp)
+        flight = results.get("pumping-cycle") or next(iter(results.values()))
+        plotting.save(plotting.plot_flight(flight), tmp / "fig2_flight.png")
+        plotting.save(plotting.plot_states(flight), tmp / "fig3_states.png")
+        plotting.save(plotting.plot_errors(results), tmp / "fig4_errors.png")
     return results
+
+
+# ----------------------------------------------------------------- output directories
+#: Manifest of a results directory: JSON ``{"command": ..., "files": [...]}``, written last.
+MANIFEST = ".kitempfc-results"
+_PARTIAL = ".kitempfc-partial-"
+_OLD = ".kitempfc-old-"
+_FIXED_RESULT_NAMES = frozenset(
+    {
+        "summary.csv",
+        "summary.md",
+        "fig2_flight.png",
+        "fig3_states.png",
+        "fig4_errors.png",
+        "bench.json",
+        "bench.md",
+        "study_runs.csv",
+        "study_summary.csv",
+        "study.md",
+        "study_distributions.png",
+        "field_existence.png",
+        "proposition6.png",
+    }
+)
+
+
+def _known_result_names() -> frozenset[str]:
+    """Names of the files the commands write (also recognises directories written before the manifest)."""
+    per_scenario = {f"{n}{suffix}" for n in scenario_names() for suffix in (".csv", "_flight.png", "_states.png")}
+    return _FIXED_RESULT_NAMES | per_scenario
+
+
+def _refuse(option: str, text: str, rule: str) -> ConfigurationError:
+    return ConfigurationError(
+        f"{option} {text!r} {rule}; allowed: a new directory, an existing one without kitempfc results, "
+        "or one with kitempfc results together with --overwrite"
+    )
+
+
+def _previous_results(directory: FsPath) -> list[str]:
+    """Names in ``directory`` that are results of an earlier command (manifest, the files it lists, known names)."""
+    names = set(os.listdir(directory))
+    listed: set[str] = set()
+    if MANIFEST in names:
+        listed.add(MANIFEST)
+        try:
+            data = json.loads((directory / MANIFEST).read_text())
+            files = data.get("files", []) if isinstance(data, dict) else []
+            listed |= {f for f in files if isinstance(f, str) and os.path.basename(f) == f and f not in ("", ".", "..")}
+        except (OSError, ValueError):
+            pass  # an unreadable manifest still marks the directory as holding results
+    known = _known_result_names()
+    return sorted(n for n in names if n in listed or n in known)
+
+
+class ResultsDir:
+    """An output directory of a command, under the policy in this module's docstring.
+
+    The constructor checks ``out`` (raising :class:`~kitempfc.errors.ConfigurationError`
+    with the path, the rule and what is allowed) and changes nothing; call it before
+    any work. :meth:`staging` gives the directory to write the results into.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The output directory.
+    overwrite : bool
+        Replace the results of an earlier command found in ``out``.
+    option : str
+        Name of the option in messages.
+    command : str
+        Recorded in the manifest.
+    """
+
+    def __init__(
+        self, out: str | os.PathLike[str], *, overwrite: bool = False, option: str = "--out", command: str = ""
+    ) -> None:
+        self.text = os.fspath(out)
+        self.option = option
+        self.overwrite = overwrite
+        self.command = command
+        if not self.text:
+            raise _refuse(option, self.text, "is empty")
+        if "\0" in self.text:
+            raise _refuse(option, self.text, "contains a NUL character")
+        self.path = FsPath(os.path.abspath(self.text))
+        self._check()
+
+    def _check(self) -> list[str]:
+        """Refuse an unusable ``out``; return the earlier results it holds (to be replaced)."""
+        try:
+            try:
+                st: os.stat_result | None = os.stat(self.path)
+            except (FileNotFoundError, NotADirectoryError):
+                st = None  # missing, or under a file: found on the way up
+            if st is not None and stat.S_ISDIR(st.st_mode):
+                if not os.access(self.path, os.W_OK | os.X_OK):
+                    raise _refuse(self.option, self.text, "is a directory you cannot write to")
+                previous = _previous_results(self.path)
+                if previous and not self.overwrite:
+                    shown = ", ".join(previous[:4]) + (", ..." if len(previous) > 4 else "")
+                    raise _refuse(
+                        self.option, self.text, f"already holds kitempfc results ({shown}) and --overwrite is not given"
+                    )
+                return previous
+            if st is not None or os.path.lexists(self.path):
+                raise _refuse(self.option, self.text, "exists and is not a directory")
+            ancestor = self.path.parent
+            while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
+                ancestor = ancestor.parent
+            if not os.path.isdir(ancestor):
+                raise _refuse(self.option, self.text, f"cannot be created: {ancestor} is not a directory")
+            if not os.access(ancestor, os.W_OK | os.X_OK):
+                raise _refuse(self.option, self.text, f"cannot be created: {ancestor} is not writable")
+            for part in self.path.relative_to(ancestor).parts:
+                if len(os.fsencode(part)) > os.pathconf(ancestor, "PC_NAME_MAX"):
+                    raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG), part)
+            return []
+        except ConfigurationError:
+            raise
+        except (OSError, ValueError) as exc:  # a name too long, an unencodable name, an unreadable directory
+            raise _refuse(self.option, self.text, f"cannot be used: {exc}") from exc
+
+    @contextlib.contextmanager
+    def staging(self) -> Iterator[FsPath]:
+        """A fresh hidden directory to write the results into, moved into place when the block completes.
+
+        If the block raises (including ``KeyboardInterrupt``), the staging directory
+        is removed and ``out`` is left as it was.
+        """
+        self._check()  # the directory may have changed since the constructor
+        if os.path.isdir(self.path):
+            parent, prefix = self.path, _PARTIAL
+        else:
+            parent, prefix = self.path.parent, f".{self.path.name}{_PARTIAL}"
+            parent.mkdir(parents=True, exist_ok=True)
+        tmp = parent / f"{prefix}{secrets.token_hex(4)}"
+        tmp.mkdir()
+        try:
+            yield tmp
+            with _signals_deferred():
+                self._commit(tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def _commit(self, tmp: FsPath) -> None:
+        files = sorted(os.listdir(tmp))
+        manifest = json.dumps({"command": self.command, "files": files}, indent=1) + "\n"
+        (tmp / MANIFEST).write_text(manifest)
+        if not os.path.lexists(self.path):
+            try:
+                os.rename(tmp, self.path)
+                return
+            except OSError:
+                if not os.path.isdir(self.path):
+                    raise
+        previous = self._check()  # refuses results that appeared meanwhile unless overwrite
+        old = self.path / f"{_OLD}{secrets.token_hex(4)}"
+        if previous:
+            old.mkdir()
+            for name in previous:
+                os.rename(self.path / name, old / name)
+        for name in [*files, MANIFEST]:  # the manifest last
+            os.replace(tmp / name, self.path / name)
+        os.rmdir(tmp)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while the block runs (the main thread only), then deliver them."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[signal.Signals] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        caught.append(signal.Signals(signum))
+
+    saved = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        for sig in caught:
+            signal.raise_signal(sig)

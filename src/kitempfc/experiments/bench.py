@@ -37,7 +37,6 @@ import os
 import platform
 import time
 from dataclasses import dataclass, field
-from pathlib import Path as FsPath
 from typing import Any
 
 import casadi as ca
@@ -45,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._build.codegen import BufferedFunction, compile_functions
+from ..analysis.report import ResultsDir
 from ..control.mpfc import MPFController
 from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
@@ -238,10 +238,20 @@ def _floor(n: int) -> dict[str, Any]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``bench`` options to ``parser``."""
+    from ..cli import OVERWRITE_HELP, duration_arg, int_arg
+
     parser.add_argument("--quick", action="store_true", help="CI smoke run: nominal only, 2 s, one repetition")
     parser.add_argument("--out", default="bench", metavar="DIR", help="write bench.json and bench.md here")
-    parser.add_argument("--reps", type=int, default=3, help="repetitions of each run (default 3; plain runs once)")
-    parser.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default: scenario's)")
+    parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    parser.add_argument(
+        "--reps",
+        type=int_arg(1, 1000),
+        default=3,
+        help="repetitions of each run (default 3; plain runs once)",
+    )
+    parser.add_argument(
+        "--duration", type=duration_arg, default=None, help="simulated seconds per run (default: scenario's)"
+    )
     parser.add_argument(
         "--configs",
         nargs="*",
@@ -301,6 +311,11 @@ def run(args: argparse.Namespace) -> int:
     bad = [n for n in names if n not in allowed]
     if bad:
         raise ConfigurationError(f"unknown bench configuration(s) {bad}; allowed: {', '.join(allowed)}")
+    for scenario in scen:
+        get_scenario(scenario)  # unknown names fail before any run
+    target = ResultsDir(
+        getattr(args, "out", "bench"), overwrite=bool(getattr(args, "overwrite", False)), command="bench"
+    )
     load0 = os.getloadavg()
     t_start = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -363,10 +378,11 @@ def run(args: argparse.Namespace) -> int:
     extra.append(f"- load average before {load0[0]:.2f}, after {load1[0]:.2f} ({os.cpu_count()} CPUs)")
     print("\n".join(lines))
     print("\n".join(extra))
-    out = FsPath(getattr(args, "out", None) or "bench")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps({"meta": meta, "rows": rows, "floor": floor}, indent=2, default=float))
     md = ["# kitempfc solver benchmark", "", f"{meta['time_utc']} UTC, {meta['machine']}, CasADi {meta['casadi']}", ""]
     md += [*lines, "", *extra, ""]
-    (out / "bench.md").write_text("\n".join(md))
+    with target.staging() as out:
+        (out / "bench.json").write_text(
+            json.dumps({"meta": meta, "rows": rows, "floor": floor}, indent=2, default=float)
+        )
+        (out / "bench.md").write_text("\n".join(md))
     return 0

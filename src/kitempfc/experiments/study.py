@@ -33,6 +33,7 @@ import argparse
 import math
 import multiprocessing
 import os
+import signal
 import time
 from typing import Any
 
@@ -41,6 +42,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from ..analysis.metrics import DEFAULT_DWELL, DEFAULT_TOL, compute_metrics
+from ..analysis.report import ResultsDir
 from ..control.field_controller import FieldController
 from ..errors import ConfigurationError, KiteMPFCError
 from ..ocp import MPFCConfig
@@ -196,37 +198,59 @@ def run_one(task: tuple[Any, ...]) -> dict[str, Any]:
 # --------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the study's command-line options to ``parser``."""
+    from ..cli import OVERWRITE_HELP, duration_arg, int_arg, positive_float_arg
+
     parser.add_argument("--out", default="results/study", help="output directory (default results/study)")
+    parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     parser.add_argument("--quick", action="store_true", help="small grid (2x2x2) and 5 s runs, for smoke tests")
     parser.add_argument("--grid", default="5x4x5", help="initial-state grid theta x phi x gamma (default 5x4x5)")
-    parser.add_argument("--duration", type=float, default=20.0, help="run length [s] (default 20)")
-    parser.add_argument("--threshold", type=float, default=THRESHOLD, help="convergence threshold [rad] (0.01)")
+    parser.add_argument("--duration", type=duration_arg, default=20.0, help="run length [s] (default 20)")
+    parser.add_argument(
+        "--threshold",
+        type=positive_float_arg,
+        default=THRESHOLD,
+        help="convergence threshold [rad] (0.01)",
+    )
     parser.add_argument(
         "--dwell",
         type=float,
         default=DEFAULT_DWELL,
         help=f"time [s] the error must stay below the threshold before the run ends ({DEFAULT_DWELL:g})",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the grid jitter (default 0)")
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--horizon", type=int, default=10, help="MPC horizon N (default 10, the paper's)")
+    parser.add_argument("--seed", type=int_arg(0, 2**32 - 1), default=0, help="seed of the grid jitter (0)")
+    parser.add_argument("--jobs", type=int_arg(1, 256), default=2, help="worker processes (default 2)")
+    parser.add_argument("--horizon", type=int_arg(1, 1000), default=10, help="MPC horizon N (default 10, the paper's)")
     parser.add_argument(
         "--solver",
         default="ipopt",
         choices=tuple(SOLVERS),
         help="NLP back end of the MPC (default ipopt, the paper's solver; sqp = the library's default)",
     )
-    parser.add_argument("--spread", type=float, default=1.0, help="scale of the initial-state box (default 1)")
+    parser.add_argument(
+        "--spread", type=positive_float_arg, default=1.0, help="scale of the initial-state box (default 1)"
+    )
     parser.add_argument(
         "--controllers",
         default=",".join(CONTROLLERS),
         help=f"comma-separated subset of {','.join(CONTROLLERS)}",
     )
     parser.add_argument(
-        "--prop6-duration", type=float, default=3.0, help="length of the Proposition 6 runs [s] (default 3)"
+        "--prop6-duration",
+        type=duration_arg,
+        default=3.0,
+        help="length of the Proposition 6 runs [s] (default 3)",
     )
-    parser.add_argument("--map-points", type=int, default=200, help="grid points per axis of the field map (200)")
+    parser.add_argument(
+        "--map-points",
+        type=int_arg(2, 4000),
+        default=200,
+        help="grid points per axis of the field map (200)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+#: Upper bound of the number of initial states of ``--grid``.
+MAX_GRID_RUNS = 100_000
 
 
 def _parse_grid(text: str) -> tuple[int, int, int]:
@@ -234,8 +258,10 @@ def _parse_grid(text: str) -> tuple[int, int, int]:
         parts = tuple(int(x) for x in text.lower().split("x"))
     except ValueError:
         parts = ()
-    if len(parts) != 3 or min(parts) < 1:
-        raise ConfigurationError(f"--grid must look like 6x5x5 (three integers >= 1), got {text!r}")
+    if len(parts) != 3 or min(parts) < 1 or math.prod(parts) > MAX_GRID_RUNS:
+        raise ConfigurationError(
+            f"--grid must look like 6x5x5 (three integers >= 1, at most {MAX_GRID_RUNS} points), got {text!r}"
+        )
     return (parts[0], parts[1], parts[2])
 
 
@@ -261,10 +287,10 @@ def run(args: argparse.Namespace) -> int:
     bad = [c for c in names if c not in CONTROLLERS]
     if bad or not names:
         raise ConfigurationError(f"unknown controller(s) {bad}; choose from {CONTROLLERS}")
-    os.makedirs(args.out, exist_ok=True)
+    if not (math.isfinite(args.spread) and args.spread > 0):
+        raise ConfigurationError(f"--spread must be a finite number > 0, got {args.spread!r}")
+    target = ResultsDir(args.out, overwrite=bool(getattr(args, "overwrite", False)), command="study")
     path = lemniscate()
-    if not args.spread > 0:
-        raise ConfigurationError("--spread must be > 0")
     q0s = initial_states(grid, args.seed, path, spread=args.spread)
     # expensive MPC runs first so that the two workers stay balanced
     order = {"terminal": 0, "penalty-only": 1, "vector-field": 2}
@@ -277,7 +303,9 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(tasks), desc="study runs", disable=args.no_progress)
     if args.jobs > 1:
-        with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        # the workers ignore SIGINT: the parent handles it (and ends the pool)
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(args.jobs, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN)) as pool:
             for r in pool.imap_unordered(run_one, tasks):
                 rows.append(r)
                 bar.update()
@@ -288,15 +316,17 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     rows.sort(key=lambda r: (r["run"], order[r["controller"]]))
     summary, paired = summarize(rows, args.duration)
-    write_outputs(args.out, rows, summary, paired, args)
-    plot_distributions(args.out, rows, args.duration)
-    plot_field_existence(os.path.join(args.out, "field_existence.png"), path, n=args.map_points)
-    p6_runs = [proposition6_run(path=path, duration=args.prop6_duration, heading_gain=k) for k in (0.0, 40.0)]
-    plot_proposition6(os.path.join(args.out, "proposition6.png"), p6_runs)
-    elapsed = time.perf_counter() - t0
-    with open(os.path.join(args.out, "study.md"), "a") as fh:
-        fh.write(proposition6_markdown(p6_runs))
-        fh.write(f"\nWall time {elapsed:.0f} s with {args.jobs} worker(s).\n")
+    with target.staging() as tmp:
+        out = str(tmp)
+        write_outputs(out, rows, summary, paired, args)
+        plot_distributions(out, rows, args.duration)
+        plot_field_existence(os.path.join(out, "field_existence.png"), path, n=args.map_points)
+        p6_runs = [proposition6_run(path=path, duration=args.prop6_duration, heading_gain=k) for k in (0.0, 40.0)]
+        plot_proposition6(os.path.join(out, "proposition6.png"), p6_runs)
+        elapsed = time.perf_counter() - t0
+        with open(os.path.join(out, "study.md"), "a") as fh:
+            fh.write(proposition6_markdown(p6_runs))
+            fh.write(f"\nWall time {elapsed:.0f} s with {args.jobs} worker(s).\n")
     return 0
 
 
