@@ -21,7 +21,7 @@ import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path as FsPath
 from types import FrameType
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from tqdm import tqdm
 
@@ -98,6 +98,15 @@ class _Parser(argparse.ArgumentParser):
     argparse's own format (the usage, then ``PROG: error: MESSAGE``) is replaced so that
     every error of the command has the same one-line form.
     """
+
+    def _get_values(self, action: argparse.Action, arg_strings: list[str]) -> Any:
+        # argparse before Python 3.12 drops "--" given as an option's value ("--duration=--")
+        # and hands the option an empty list; treat it as the value it is
+        if action.nargs is None and arg_strings == ["--"]:
+            value = self._get_value(action, "--")
+            self._check_value(action, value)
+            return value
+        return super()._get_values(action, arg_strings)
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_ERROR, f"kitempfc: error: {_one_line(message)} (see '{self.prog} --help')\n")

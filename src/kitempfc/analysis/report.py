@@ -133,13 +133,13 @@ def reproduce(
     scenarios = [get_scenario(name) for name in chosen]  # unknown names fail before any run
     target = ResultsDir(out, overwrite=overwrite)
     results: dict[str, SimulationResult] = {}
+    for sc in scenarios:
+        steps = round(sc.duration / sc.config.dt)
+        cb = progress_factory(sc.name, steps) if progress_factory else None
+        results[sc.name] = sc.run(progress=cb)
     with target.staging() as tmp:
-        for sc in scenarios:
-            steps = round(sc.duration / sc.config.dt)
-            cb = progress_factory(sc.name, steps) if progress_factory else None
-            res = sc.run(progress=cb)
-            res.write_csv(tmp / f"{sc.name}.csv")
-            results[sc.name] = res
+        for name, res in results.items():
+            res.write_csv(tmp / f"{name}.csv")
         metrics = [compute_metrics(r) for r in results.values()]
         write_summary(metrics, tmp)
         flight = results.get("pumping-cycle") or next(iter(results.values()))
@@ -278,19 +278,33 @@ class ResultsDir:
         is removed and ``out`` is left as it was.
         """
         self._check()  # the directory may have changed since the constructor
-        if os.path.isdir(self.path):
+        existing = self.path
+        while not os.path.isdir(existing) and existing != existing.parent:
+            existing = existing.parent
+        if existing == self.path:
             parent, prefix = self.path, _PARTIAL
         else:
             parent, prefix = self.path.parent, f".{self.path.name}{_PARTIAL}"
-            parent.mkdir(parents=True, exist_ok=True)
-        tmp = parent / f"{prefix}{secrets.token_hex(4)}"
-        tmp.mkdir()
         try:
-            yield tmp
-            with _signals_deferred():
-                self._commit(tmp)
+            parent.mkdir(parents=True, exist_ok=True)
+            tmp = parent / f"{prefix}{secrets.token_hex(4)}"
+            tmp.mkdir()
+            try:
+                yield tmp
+                with _signals_deferred():
+                    self._commit(tmp)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
+            # remove the parent directories made for the output, if still empty
+            made = parent
+            while made != existing and not os.path.isdir(self.path):
+                try:
+                    os.rmdir(made)
+                except OSError:
+                    break
+                made = made.parent
             raise
 
     def _commit(self, tmp: FsPath) -> None:
