@@ -27,10 +27,10 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 reproduce: $(STAMP)
-	$(BIN)/kitempfc reproduce --out $(OUT)
+	$(BIN)/kitempfc reproduce --out $(OUT) --overwrite
 
 bench: $(STAMP)
-	$(BIN)/kitempfc bench --out $(OUT)/bench
+	$(BIN)/kitempfc bench --out $(OUT)/bench --overwrite
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
