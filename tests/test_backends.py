@@ -154,6 +154,7 @@ def test_fast_state_validation_matches_check_state() -> None:
         assert wrap_angle(a) == wrap_angle(np.array([a]))[0]  # scalar fast path == numpy path
 
 
+@pytest.mark.filterwarnings("ignore::kitempfc.errors.PerformanceWarning")
 def test_interpreted_fallback_matches_compiled(nominal_problems: list[tuple], monkeypatch: pytest.MonkeyPatch) -> None:
     w0, p, lx, lg = nominal_problems[0]
     fam = k.lemniscate().family
