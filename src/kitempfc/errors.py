@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "CacheWarning",
     "ConfigurationError",
+    "DataError",
     "KiteMPFCError",
     "PathAssumptionError",
     "SolverError",
@@ -57,4 +58,11 @@ class CacheWarning(UserWarning):
 
     The message names the path and the failed check; the code is rebuilt privately
     (see :mod:`kitempfc._build.cache`).
+    """
+
+
+class DataError(KiteMPFCError, ValueError):
+    """A flight-data file cannot be read or breaks a rule of its format (missing column, unparsable value).
+
+    The message names the file, the offending column(s) or value and what is expected.
     """
