@@ -166,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, module, help_text in (
         ("bench", "experiments.bench", "solver benchmark: configurations side by side (table, JSON, Markdown)"),
         ("study", "experiments.study", "terminal-constraint study and convergence-field figures"),
+        ("identify", "experiments.identify", "fit the speed and turn-rate laws to flight data (JSON, figures)"),
     ):
         p = sub.add_parser(name, help=help_text)
         try:

@@ -435,7 +435,7 @@ def load_cycle(path: str | FsPath, *, cycle_id: int | None = None) -> FlightCycl
         k = int(np.flatnonzero(steps <= 0)[0])
         raise DataError(f"{path}: time must increase strictly; row {k + 3} has time {time[k + 1]!r} after {time[k]!r}")
     t = np.round(time - time[0], 6)  # the stamps are float32-like; microseconds are exact enough
-    dt = float(np.median(steps)) if steps.size else math.nan
+    dt = round(float(np.median(np.diff(t))), 6) if steps.size else math.nan
     gap_idx = np.flatnonzero(steps > 1.5 * dt) if steps.size else np.array([], dtype=int)
     gaps = tuple((float(t[k + 1]), float(steps[k])) for k in gap_idx)
 
