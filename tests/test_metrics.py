@@ -271,3 +271,15 @@ def test_import_kitempfc_loads_neither_matplotlib_nor_tqdm():
     code = "import sys, kitempfc\nprint(sorted(m for m in ('matplotlib', 'tqdm') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip() == "[]"
+
+
+def test_plotting_never_switches_the_matplotlib_back_end(tmp_path):
+    code = (
+        "import matplotlib\nmatplotlib.use('svg')\nimport kitempfc as k\nfrom kitempfc.analysis import plotting\n"
+        "res = k.run_scenario('nominal', duration=1.0)\n"
+        f"plotting.save(plotting.plot_flight(res), {str(tmp_path / 'f.png')!r})\n"
+        "import sys\nprint(matplotlib.get_backend(), 'matplotlib.pyplot' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.split() == ["svg", "False"]
+    assert (tmp_path / "f.png").stat().st_size > 1000

@@ -12,6 +12,7 @@ from __future__ import annotations
 __all__ = [
     "CacheWarning",
     "ConfigurationError",
+    "DataError",
     "KiteMPFCError",
     "PathAssumptionError",
     "PerformanceWarning",
@@ -67,4 +68,11 @@ class PerformanceWarning(UserWarning):
 
     Issued once per process when no C compiler is found (or compiling fails); the
     message says how to get the compiled code (install a C compiler, set ``CC``).
+    """
+
+
+class DataError(KiteMPFCError, ValueError):
+    """A flight-data file cannot be read or breaks a rule of its format (missing column, unparsable value).
+
+    The message names the file, the offending column(s) or value and what is expected.
     """

@@ -1,30 +1,41 @@
-"""Figures equivalent to the paper's Figs. 2-4 (matplotlib, no display needed)."""
+"""Figures equivalent to the paper's Figs. 2-4 (matplotlib, no display needed).
+
+Figures are built as :class:`matplotlib.figure.Figure` objects, without pyplot: importing this
+module or drawing a figure never changes matplotlib's back end or its global figure list, so
+the functions work the same in a script, on a headless machine and in a notebook (where a
+returned figure displays as usual).
+"""
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path as FsPath
+from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
 from ..sim.simulate import SimulationResult
 from .metrics import DEFAULT_TOL, distance_series, position_error
 
-__all__ = ["plot_errors", "plot_flight", "plot_states", "save"]
+__all__ = ["plot_errors", "plot_flight", "plot_states", "save", "subplots"]
+
+
+def subplots(
+    nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float], constrained_layout: bool = False, **kwargs: Any
+) -> tuple[Figure, Any]:
+    """A new figure and its axes, like ``pyplot.subplots`` but without pyplot's global state."""
+    fig = Figure(figsize=figsize, layout="constrained" if constrained_layout else None)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
+
 
 _PHASE_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 
 def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure:
     """Fig. 2: flight trajectory in the (phi, theta) plane with every reference path of the run."""
-    fig, ax = plt.subplots(figsize=(7.0, 4.8), constrained_layout=True)
+    fig, ax = subplots(figsize=(7.0, 4.8), constrained_layout=True)
     seen: set[tuple[str, tuple[float, ...]]] = set()
     for i, ph in enumerate(result.phases):
         key = (ph.path.name, tuple(ph.path.parameter_vector))
@@ -58,7 +69,7 @@ def plot_flight(result: SimulationResult, *, title: str | None = None) -> Figure
 
 def plot_states(result: SimulationResult, *, title: str | None = None) -> Figure:
     """Fig. 3: states with their references, inputs and tether length over time."""
-    fig, axes = plt.subplots(6, 1, figsize=(8.0, 9.5), sharex=True, constrained_layout=True)
+    fig, axes = subplots(6, 1, figsize=(8.0, 9.5), sharex=True, constrained_layout=True)
     t = result.t
     qref = np.empty_like(result.q)
     starts = [*list(result.phase_starts()), t.size]
@@ -97,7 +108,7 @@ def plot_errors(
     distance to the path. Line styles differ so that overlapping runs stay visible.
     """
     runs = list(results.values()) if isinstance(results, Mapping) else list(results)
-    fig, axes = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True, constrained_layout=True)
+    fig, axes = subplots(2, 1, figsize=(8.0, 6.0), sharex=True, constrained_layout=True)
     styles = ("-", "--", "-.", ":")
     widths = (1.6, 1.2, 1.0, 1.0)
     for i, r in enumerate(runs):
@@ -118,4 +129,3 @@ def plot_errors(
 def save(fig: Figure, path: str | FsPath, *, dpi: int = 130) -> None:
     """Write ``fig`` to ``path`` and close it."""
     fig.savefig(str(path), dpi=dpi)
-    plt.close(fig)

@@ -169,6 +169,7 @@ _FIXED_RESULT_NAMES = frozenset(
         "study_distributions.png",
         "field_existence.png",
         "proposition6.png",
+        "identification.json",
     }
 )
 

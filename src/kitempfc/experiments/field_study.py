@@ -105,14 +105,11 @@ def plot_field_existence(
     half_width: float = 0.5,
 ) -> ExistenceMap:
     """Figure of the set ``S`` (field exists) and ``V_alpha`` in the ``(phi, theta)`` plane; returns the data."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..analysis.plotting import subplots
 
     pth = path if path is not None else lemniscate()
     em = existence_map(pth, tau, gamma, n=n, half_width=half_width)
-    fig, ax = plt.subplots(figsize=(6.5, 5.2))
+    fig, ax = subplots(figsize=(6.5, 5.2))
     ax.contourf(em.phi, em.theta, em.exists.astype(float), levels=[-0.5, 0.5, 1.5], colors=["#f4c7c3", "#cfe8cf"])
     ax.contour(em.phi, em.theta, em.V, levels=[em.alpha], colors="k", linewidths=1.5)
     g = pth.grid(400)
@@ -132,7 +129,6 @@ def plot_field_existence(
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(filename, dpi=120)
-    plt.close(fig)
     return em
 
 
@@ -253,12 +249,9 @@ def proposition6_run(
 
 def plot_proposition6(filename: str, runs: Sequence[Proposition6Run]) -> None:
     """Figure: ``V_T`` with the integrated bound, the rate vs ``-1/2 ||e||_Q^2``, and the heading mismatch."""
-    import matplotlib
+    from ..analysis.plotting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+    fig, axes = subplots(1, 3, figsize=(16, 4.2))
     for i, r in enumerate(runs):
         col = f"C{i}"
         lab = f"k_gamma = {r.heading_gain:g}" + (" (paper: u_gamma = e3 v)" if r.heading_gain == 0 else "")
@@ -280,7 +273,6 @@ def plot_proposition6(filename: str, runs: Sequence[Proposition6Run]) -> None:
     axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(filename, dpi=120)
-    plt.close(fig)
 
 
 def proposition6_markdown(runs: Sequence[Proposition6Run]) -> str:

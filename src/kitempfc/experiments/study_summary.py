@@ -261,12 +261,9 @@ def _study_markdown(
 
 def plot_distributions(out: str, rows: list[dict[str, Any]], duration: float) -> None:
     """Write ``study_distributions.png``: ECDF and histogram of ``t_conv``, paired scatter (capped at ``duration``)."""
-    import matplotlib
+    from ..analysis.plotting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = subplots(1, 3, figsize=(15, 4.2))
     colors = {"terminal": "C0", "penalty-only": "C1", "vector-field": "C2"}
     for name in CONTROLLERS:
         tc = np.array([r["t_conv"] for r in rows if r["controller"] == name], dtype=float)
@@ -300,4 +297,3 @@ def plot_distributions(out: str, rows: list[dict[str, Any]], duration: float) ->
     axes[2].set_title("paired (same initial state; capped at run length)")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "study_distributions.png"), dpi=120)
-    plt.close(fig)
