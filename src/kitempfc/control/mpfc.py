@@ -25,15 +25,29 @@ Choices documented in ``docs/ocp.md``:
   the last stage repeated (state propagated with the last input);
   :mod:`kitempfc.control.warmstart` builds the guesses.
 * **Failures.** A solve that does not converge is reported in the
-  :class:`StepResult` (``success=False``, the solver status). The applied
-  input then comes from the last accepted plan, shifted by the number of
-  steps since it was computed (``fallback="shifted-plan"``); without one, the
-  virtual point keeps its nominal rate and ``u_gamma = 0``. Inputs are always
-  finite and inside the bounds.
+  :class:`StepResult` (``success=False``, the solver status), and so is a solve
+  that raises (``status="solver-exception:<type>: <message>"``: one exception
+  boundary around the back end turns a CasADi ``RuntimeError``, a numpy
+  ``LinAlgError``, a ``FloatingPointError``, ... into a failed step), a solve
+  skipped because the NLP parameters are not finite (``status="non-finite NLP
+  parameters: ..."``) and a "converged" iterate that is not finite. The applied
+  input then comes from the fallback chain, in order: the explicit ``fallback``
+  policy if one is given (if it raises or returns anything but two finite
+  numbers, the status says so and the chain goes on), the last accepted plan
+  shifted by the number of steps since it was computed
+  (``fallback="shifted-plan"``), and finally the nominal rate of the virtual point
+  with ``u_gamma = 0`` (``fallback="nominal-rate"``). Inputs are always finite and
+  inside the bounds. After a solve that raised, the next step starts cold.
+  Input errors (a state outside Q, a non-finite wind, ...) are raised before
+  the solve. See ``docs/reliability.md``.
+* **Reset.** :meth:`reset` forgets the plan, the virtual point and the back
+  end's state between solves, so that results do not depend on what was solved
+  before.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -47,13 +61,24 @@ from .. import _validate as v
 from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError, StateError
 from ..ocp import NU, OCP, MPFCConfig
-from ..solvers import BackendResult, RTIBackend, SolverOptions, SQPOptions, make_backend
+from ..solvers import BackendResult, CondensedQP, RTIBackend, SolverOptions, SQPBackend, SQPOptions, make_backend
 from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
 from .types import FallbackPolicy, StepResult
 from .warmstart import Plan, WarmStart
 
 __all__ = ["MPFController"]
+
+#: Longest exception message kept in a step's status.
+_STATUS_MESSAGE_CHARS = 160
+
+
+def _brief(exc: BaseException) -> str:
+    """``"<type>: <message>"`` on one line, shortened for a status string."""
+    first = " ".join(str(exc).split())  # one line
+    if len(first) > _STATUS_MESSAGE_CHARS:
+        first = first[: _STATUS_MESSAGE_CHARS - 3] + "..."
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
 def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
@@ -130,6 +155,11 @@ class MPFController:
             raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {type(kite).__name__}")
         if config is not None and not isinstance(config, MPFCConfig):
             raise ConfigurationError(f"config must be a kitempfc.MPFCConfig, got {type(config).__name__}")
+        if fallback is not None and not callable(fallback):
+            raise ConfigurationError(
+                f"fallback must be a FallbackPolicy (callable (q, tau, *, path, wind, tether_length, reel_rate) "
+                f"-> (u_tau, u_gamma)) or None, got {fallback!r} ({type(fallback).__name__})"
+            )
         self.kite = kite if kite is not None else KiteParameters()
         self.config = config if config is not None else MPFCConfig()
         path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
@@ -151,6 +181,7 @@ class MPFController:
         self._Qf = np.asarray(self.config.Q_f)
         self._tau: float | None = None
         self._plan: Plan | None = None
+        self._cold_next = False  # after a solve that raised, start the next one cold
 
     # ------------------------------------------------------------- properties
     @property
@@ -167,19 +198,54 @@ class MPFController:
         """Switch to another path of the same family (no rebuild).
 
         The virtual point keeps its parameter ``tau`` and the warm start is
-        kept, so the switch shows up as a jump of the path error.
+        kept, so the switch shows up as a jump of the path error. The path must
+        pass the same input-admissibility check (Assumption 4) as at construction:
+        in its wind, for this controller's kite and turn-rate bound ``config.u_gamma_max``.
+
+        Raises
+        ------
+        ConfigurationError
+            If ``path`` is not a path of this controller's family.
+        PathAssumptionError
+            If the path is not admissible at this controller's turn-rate bound.
         """
         if not isinstance(path, Path) or path.family is not self._path.family:
             raise ConfigurationError(
                 f"set_path needs a path of family {self._path.family.name!r} (built for this controller); "
                 f"got {path!r}. Build a new controller for another family."
             )
+        if path is not self._path:
+            path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
         self._path = path
 
     def reset(self, tau: float | None = None) -> None:
-        """Forget the warm start; optionally set the virtual point's ``tau``."""
+        """Forget the warm start and the back end's state; optionally set the virtual point's ``tau``.
+
+        After a reset the controller behaves as a freshly built one: the next step
+        is a cold start and its result does not depend on the solves before.
+        """
+        tau_value = None if tau is None else v.finite("tau", tau)
         self._plan = None
-        self._tau = None if tau is None else v.finite("tau", tau)
+        self._tau = tau_value
+        self._cold_next = False
+        self._reset_backend()
+
+    def _reset_backend(self) -> None:
+        """Clear what the back end keeps between solves.
+
+        A back end with a ``reset()`` method resets itself. Otherwise the output
+        buffers of its condensed QPs are zeroed (their state on construction):
+        a QP that fails leaves its primal output as the previous QP wrote it,
+        and the SQP step would be built from that stale solution.
+        """
+        backend: Any = self.backend
+        reset = getattr(backend, "reset", None)
+        if callable(reset):
+            reset()
+            return
+        for qp in _condensed_qps(backend):
+            for out in qp.qp.outputs:
+                out.fill(0.0)
 
     def initial_tau(self, q: ArrayLike) -> float:
         """The documented initial virtual point: argmin over tau of ``||e(q, tau)||_{Q_f}``."""
@@ -224,33 +290,39 @@ class MPFController:
         p = self.ocp.parameters(x0, m.wind, self.kite.glide_ratio, m.L, m.z, m.s, self._path.parameter_vector)
 
         t_start = time.perf_counter()
-        sol = self._solve(x0, p, m.s)
+        sol = self._guarded_solve(x0, p, m.s)
         solve_time = time.perf_counter() - t_start
         w = sol.w
         X = w[self._x_index]
         U = w[self._u_index]
-        c6d, c6e = self._terminal_values(X, U, p) if np.isfinite(w).all() else (math.nan, math.nan)
-        fallback = ""
-        if sol.success:
+        finite = bool(np.isfinite(w).all())
+        c6d, c6e = self._terminal_values(X, U, p) if finite else (math.nan, math.nan)
+        success, status, fallback = sol.success, sol.status, ""
+        if success and not finite:
+            success, status = False, f"{status}; non-finite iterate"
+        if success:
             u = U[0].copy()
             self._plan = Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
         else:
-            u, fallback = self._fallback_input(m.q, tau0, m.wind, m.L, m.z, m.s)
+            u, fallback, note = self._fallback_input(m.q, tau0, m.wind, m.L, m.z, m.s)
+            if note:
+                status = f"{status}; {note}"
         u = self._clip(u)
         fe = self._f_error
         fe.inputs[0][:] = x0
         fe.inputs[1][:] = p
         fe.eval()
         e0 = fe.outputs[0].copy()
-        self._tau = tau0 + self.config.dt * float(u[0])
+        tau_next = tau0 + self.config.dt * float(u[0])
+        self._tau = tau_next if math.isfinite(tau_next) else tau0
         return StepResult(
             u=u,
             tau=tau0,
             error=e0,
             x_pred=X,
             u_pred=U,
-            success=sol.success,
-            status=sol.status,
+            success=success,
+            status=status,
             iterations=sol.iterations,
             solve_time=solve_time,
             cost=sol.cost,
@@ -289,10 +361,53 @@ class MPFController:
             s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
         return _Measurement(np.array([th, ph, ga]), np.array([wx, wy]), L, z, s0)
 
+    def _failed(self, status: str) -> BackendResult:
+        """A failed solve without an iterate (``w`` all NaN)."""
+        ocp = self.ocp
+        return BackendResult(
+            w=np.full(ocp.n_w, math.nan),
+            lam_x=np.zeros(ocp.n_w),
+            lam_g=np.zeros(ocp.n_g),
+            cost=math.nan,
+            success=False,
+            status=status,
+            iterations=0,
+        )
+
+    def _guarded_solve(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
+        """The step's solve behind the exception boundary (non-finite parameters are not passed on)."""
+        if not np.isfinite(p).all():
+            lay = self.ocp.layout
+            parts = {
+                "x0 (theta, phi, gamma, tau)": p[lay.x0],
+                "wind": p[lay.wind],
+                "glide ratio": p[lay.glide_ratio],
+                "tether length": p[lay.tether_length],
+                "reel rate": p[lay.reel_rate],
+                "sampled speed": p[lay.sampled_speed],
+                "path parameters": p[lay.path],
+            }
+            bad = ", ".join(
+                f"{n} = {np.round(val, 6).tolist()}" for n, val in parts.items() if not np.isfinite(val).all()
+            )
+            return self._failed(f"non-finite NLP parameters: {bad}; solve skipped")
+        try:
+            return self._solve(x0, p, s0)
+        except Exception as exc:  # the exception boundary: a solver-side failure is a failed step
+            return self._solver_exception(exc)
+
+    def _solver_exception(self, exc: Exception) -> BackendResult:
+        """Report an exception raised by the back end and recover its state (next solve cold)."""
+        self._cold_next = True
+        with contextlib.suppress(Exception):  # the report matters more than a failing clean-up
+            self._reset_backend()
+        return self._failed(f"solver-exception:{_brief(exc)}")
+
     def _solve(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Warm-started solve from the shifted plan, the prepared real-time iteration, or the multi-start."""
         plan = self._plan
-        if not (self.config.warm_start and plan is not None):
+        if self._cold_next or not (self.config.warm_start and plan is not None):
+            self._cold_next = False
             return self._multi_start(x0, p, s0)
         rti = self._rti
         if rti is not None and plan.w is not None and rti.ready(p):
@@ -324,27 +439,42 @@ class MPFController:
         return np.array([min(max(a, 0.0), cfg.u_tau_max), min(max(b, -gmax), gmax)])
 
     def _nominal_rate(self, tau: float, s: float) -> float:
+        """Rate ``s / ||(theta', phi' cos theta)||`` [1/s] at which the virtual point keeps pace (0 if undefined)."""
         sample = self._path.sample(np.array([tau]))
         m, th = sample.m[0], sample.q[0, 0]
-        rate = max(s, 0.0) / max(math.hypot(m[0], m[1] * math.cos(th)), 1e-9)
-        return min(rate, self.config.u_tau_max)
+        rate = min(max(s, 0.0) / max(math.hypot(m[0], m[1] * math.cos(th)), 1e-9), self.config.u_tau_max)
+        return rate if math.isfinite(rate) else 0.0
+
+    def _policy_input(
+        self, q: NDArray[np.float64], tau0: float, wind: NDArray[np.float64], L: float, z: float
+    ) -> tuple[NDArray[np.float64] | None, str, str]:
+        """The explicit policy's input, its name and, if it gave none, why (``(None, name, note)``)."""
+        policy = self.fallback_policy
+        name = str(getattr(policy, "name", "policy"))
+        try:
+            raw = policy(q.copy(), tau0, path=self._path, wind=wind.copy(), tether_length=L, reel_rate=z)  # type: ignore[misc]
+            u = np.asarray(raw, dtype=float).reshape(-1)
+        except Exception as exc:  # a failing policy must not end the step: the chain goes on
+            return None, name, f"fallback policy {name!r} raised {_brief(exc)}"
+        if u.size != NU or not np.all(np.isfinite(u)):
+            return None, name, f"fallback policy {name!r} returned {raw!r}, not two finite numbers"
+        return u, name, ""
 
     def _fallback_input(
         self, q: NDArray[np.float64], tau0: float, wind: NDArray[np.float64], L: float, z: float, s0: float
-    ) -> tuple[NDArray[np.float64], str]:
+    ) -> tuple[NDArray[np.float64], str, str]:
+        """The fallback chain: policy, shifted plan, nominal rate; returns ``(u, fallback, note)``."""
+        note = ""
         if self.fallback_policy is not None:
-            u = np.asarray(
-                self.fallback_policy(q, tau0, path=self._path, wind=wind, tether_length=L, reel_rate=z),
-                dtype=float,
-            ).reshape(-1)
-            if u.size == NU and np.all(np.isfinite(u)):
+            u, name, note = self._policy_input(q, tau0, wind, L, z)
+            if u is not None:
                 self._plan = None  # the old plan no longer matches the applied input
-                return u, getattr(self.fallback_policy, "name", "policy")
+                return u, name, ""
         plan = self._plan
         if plan is not None and plan.age + 1 < plan.U.shape[0]:
             plan.age += 1
-            return plan.U[plan.age].copy(), "shifted-plan"
-        return np.array([self._nominal_rate(tau0, s0), 0.0]), "nominal-rate"
+            return plan.U[plan.age].copy(), "shifted-plan", note
+        return np.array([self._nominal_rate(tau0, s0), 0.0]), "nominal-rate", note
 
     def _multi_start(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Solve from every configured cold-start guess; keep the converged one of least cost."""
@@ -352,8 +482,12 @@ class MPFController:
         first: BackendResult | None = None
         iterations = 0
         for kind in self.config.cold_start:
-            guess = self._warm.cold(kind, x0, p, self._path, self._nominal_rate(float(x0[3]), s0))
-            sol = self.backend.solve(guess, p, None, None)
+            try:
+                guess = self._warm.cold(kind, x0, p, self._path, self._nominal_rate(float(x0[3]), s0))
+                sol = self.backend.solve(guess, p, None, None)
+            except Exception as exc:  # one guess failing leaves the others their chance
+                sol = self._solver_exception(exc)
+                self._cold_next = False  # this is the cold start
             iterations += max(sol.iterations, 0)
             first = first or sol
             if sol.success and (best is None or sol.cost < best.cost):
@@ -362,3 +496,22 @@ class MPFController:
         if chosen is None:  # pragma: no cover - cold_start is validated non-empty
             raise ConfigurationError("cold_start must name at least one guess")
         return dataclasses.replace(chosen, iterations=iterations)
+
+
+def _condensed_qps(backend: Any) -> list[CondensedQP]:
+    """The condensed QPs of a back end and of the SQP back ends it holds (found by type, not by name)."""
+    found: list[CondensedQP] = []
+    seen: set[int] = set()
+    stack = [backend]
+    while stack:
+        obj = stack.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        for value in getattr(obj, "__dict__", {}).values():
+            if isinstance(value, CondensedQP) and id(value) not in seen:
+                seen.add(id(value))
+                found.append(value)
+            elif isinstance(value, (SQPBackend, RTIBackend)):
+                stack.append(value)
+    return found

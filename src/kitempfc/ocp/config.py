@@ -22,13 +22,15 @@ from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import PHI_MAX
 
-__all__ = ["COLD_START_GUESSES", "ColdStartGuess", "Graph", "MPFCConfig", "Prediction"]
+__all__ = ["COLD_START_GUESSES", "MAX_HORIZON", "ColdStartGuess", "Graph", "MPFCConfig", "Prediction"]
 
 Prediction = Literal["full", "sampled-speed"]
 Graph = Literal["SX", "MX"]
 ColdStartGuess = Literal["nominal-rate", "zero-rate", "reference"]
 #: The initial guesses a cold start can try (see :mod:`kitempfc.control.mpfc`).
 COLD_START_GUESSES: tuple[str, ...] = get_args(ColdStartGuess)
+#: Largest horizon ``N`` accepted by :class:`MPFCConfig` (see its ``horizon``).
+MAX_HORIZON = 100
 
 
 def _diag(name: str, value: Any, size: int) -> tuple[float, ...]:
@@ -57,7 +59,12 @@ class MPFCConfig:
     Parameters
     ----------
     horizon : int
-        Number of shooting intervals :math:`N` (>= 1). Default 10.
+        Number of shooting intervals :math:`N`, ``1 <= N <= MAX_HORIZON`` (100). Default 10.
+        The condensed QP of the SQP back ends is dense in the ``2N`` inputs and its
+        generated C code grows with ``N**2``; the C compiler's time grows faster still,
+        so the first build of a long horizon takes many minutes (it is cached
+        afterwards). ``MAX_HORIZON`` is ten times the paper's ``N = 10``: beyond it a
+        build would not finish in useful time.
     dt : float
         Sampling time :math:`\delta` [s] (> 0). Default 0.1 s. ``T = N*dt``.
     Q, Q_f, R : tuple of float
@@ -116,7 +123,14 @@ class MPFCConfig:
         def put(name: str, value: Any) -> None:
             object.__setattr__(self, name, value)
 
-        put("horizon", v.positive_int("horizon N", self.horizon))
+        horizon = v.positive_int("horizon N", self.horizon)
+        if horizon > MAX_HORIZON:
+            raise ConfigurationError(
+                f"horizon N must be <= {MAX_HORIZON} shooting intervals, got {horizon}: the solvers' condensed QP "
+                f"is dense in the 2N inputs and building its compiled code for larger N does not finish in useful "
+                f"time; use a longer sampling time dt for a longer horizon N*dt"
+            )
+        put("horizon", horizon)
         put("dt", v.positive("sampling time dt", self.dt, unit="s"))
         put("Q", _diag("Q", self.Q, 3))
         put("Q_f", _diag("Q_f", self.Q_f, 3))

@@ -84,11 +84,16 @@ class GaussianNoiseSensor:
 
     def __post_init__(self) -> None:
         raw = self.sigma_q
-        parts = (raw, raw, raw) if isinstance(raw, (int, float, np.floating)) else tuple(raw)
+        if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
+            parts: tuple[object, ...] = (raw, raw, raw)
+        elif isinstance(raw, (tuple, list, np.ndarray)):
+            parts = tuple(raw)
+        else:
+            parts = ()
         if len(parts) != 3:
             raise ConfigurationError(f"sigma_q must be one number or three (theta, phi, gamma), got {raw!r}")
         names = ("sigma_q[theta]", "sigma_q[phi]", "sigma_q[gamma]")
-        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))
+        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))  # type: ignore[arg-type]
         object.__setattr__(self, "sigma_q", sq)
         object.__setattr__(self, "sigma_L", v.nonnegative("sigma_L", self.sigma_L, unit="m"))
         object.__setattr__(self, "sigma_wind", v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s"))
@@ -256,7 +261,8 @@ class ActuatorChain:
     stages: tuple[Actuator, ...]
 
     def __post_init__(self) -> None:
-        stages = tuple(self.stages)
+        raw = self.stages
+        stages = tuple(raw) if isinstance(raw, (tuple, list)) else ()
         bad = [s for s in stages if not isinstance(s, Actuator)]
         if not stages or bad:
             raise ConfigurationError(

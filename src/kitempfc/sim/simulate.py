@@ -27,7 +27,9 @@ controller step. See ``docs/simulation.md``.
 
 from __future__ import annotations
 
+import csv
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -39,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from .. import _validate as v
 from ..control.types import ClosedLoopController, StepResult
 from ..errors import ConfigurationError, StateError
-from ..system.model import check_state, speed
+from ..system.model import KiteParameters, check_state, speed
 from ..system.paths import Path, path_error
 from ..system.plants import KitePlant, Plant, PlantState
 from ..system.wind import ConstantWind, WindModel
@@ -70,6 +72,13 @@ class Phase:
     reel_rate: float = 0.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise ConfigurationError(f"phase name must be a str, got {self.name!r} ({type(self.name).__name__})")
+        if not isinstance(self.path, Path):
+            raise ConfigurationError(
+                f"phase {self.name!r} path must be a kitempfc.Path (e.g. kitempfc.lemniscate()), "
+                f"got {self.path!r} ({type(self.path).__name__})"
+            )
         v.positive(f"phase {self.name!r} duration", self.duration, unit="s")
         v.finite(f"phase {self.name!r} reel_rate", self.reel_rate, unit="m/s")
 
@@ -147,7 +156,12 @@ class SimulationResult:
         return np.concatenate([[0], np.nonzero(np.diff(self.phase) != 0)[0] + 1]).astype(np.int64)
 
     def to_table(self) -> dict[str, NDArray[Any]]:
-        """Columns for CSV export (the loop's columns after the original ones, when present)."""
+        """Columns for CSV export (the loop's columns after the original ones, when present).
+
+        The numeric columns come first; the last two, ``status`` and ``fallback``, are
+        strings: the solver status of the latest controller step and the fallback that
+        gave its input (``""`` when the solution was applied).
+        """
         cols: dict[str, NDArray[Any]] = {
             "t": self.t,
             "theta": self.q[:, 0],
@@ -186,14 +200,36 @@ class SimulationResult:
                     "sampled": self.sampled.astype(int),
                 }
             )
+        n = self.t.size
+        cols["status"] = np.array(self.status if len(self.status) == n else [""] * n, dtype=object)
+        cols["fallback"] = np.array(self.fallback if len(self.fallback) == n else [""] * n, dtype=object)
         return cols
 
-    def write_csv(self, path: str | Any) -> None:
-        """Write the time series as CSV (one header line)."""
+    def write_csv(self, path: str | os.PathLike[str] | Any) -> None:
+        """Write the time series as CSV to a file name or an open text file: one header line, one row per step.
+
+        Numbers are written with ``%.10g``; the text columns ``status`` and ``fallback``
+        (last) are quoted where needed (:mod:`csv`, RFC 4180).
+        """
         cols = self.to_table()
         names = list(cols)
-        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        text = [n for n in names if cols[n].dtype == object]
+        numeric = [n for n in names if cols[n].dtype != object]
+        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in numeric])
+        cells = np.char.mod("%.10g", data).tolist() if data.size else [[] for _ in range(self.t.size)]
+        strings = [[str(x) for x in cols[n]] for n in text]
+
+        def write(fh: Any) -> None:
+            writer = csv.writer(fh, lineterminator="\n")
+            writer.writerow(numeric + text)
+            for i, row in enumerate(cells):
+                writer.writerow(row + [col[i] for col in strings])
+
+        if hasattr(path, "write"):
+            write(path)
+        else:
+            with open(path, "w", newline="", encoding="utf-8") as fh:
+                write(fh)
 
 
 def _component(kind: str, obj: Any, protocol: type, default: Any, rule: str) -> Any:
@@ -202,6 +238,21 @@ def _component(kind: str, obj: Any, protocol: type, default: Any, rule: str) -> 
     if not isinstance(obj, protocol):
         raise ConfigurationError(f"{kind} must implement {rule}; got {obj!r} ({type(obj).__name__})")
     return obj
+
+
+def _check_controller(controller: Any) -> None:
+    """The controller has what the loop uses: ``config.dt``, ``kite``, ``reset``, ``set_path``, ``step``."""
+    missing = [n for n in ("reset", "set_path", "step") if not callable(getattr(controller, n, None))]
+    config = getattr(controller, "config", None)
+    if not isinstance(getattr(config, "dt", None), (int, float)):
+        missing.append("config.dt")
+    if not isinstance(getattr(controller, "kite", None), KiteParameters):
+        missing.append("kite (KiteParameters)")
+    if missing:
+        raise ConfigurationError(
+            f"controller must be an MPFController, a FieldController or anything with config.dt, kite, reset, "
+            f"set_path and step; {controller!r} ({type(controller).__name__}) lacks {', '.join(missing)}"
+        )
 
 
 def _controller_ratio(T_c: float, dt: float) -> int:
@@ -327,8 +378,14 @@ def _setup(
     actuator: Actuator | None,
     dt: float | None,
 ) -> _Setup:
-    if not phases:
-        raise ConfigurationError("phases must contain at least one Phase")
+    if isinstance(phases, (str, bytes, Phase)) or not isinstance(phases, Sequence) or not phases:
+        raise ConfigurationError(f"phases must be a non-empty sequence of Phase, got {phases!r}")
+    for i, ph in enumerate(phases):
+        if not isinstance(ph, Phase):
+            raise ConfigurationError(f"phases[{i}] must be a kitempfc.Phase, got {ph!r} ({type(ph).__name__})")
+    _check_controller(controller)
+    if wind is not None and not callable(wind):
+        raise ConfigurationError(f"wind must be a WindModel (callable t -> (v_x, v_y) [m/s]), got {wind!r}")
     q = check_state(q0, name="initial state q0").copy()
     plant_ = _component("plant", plant, KitePlant, None, "reset(q0, L0) and advance(u_gamma, *, wind, reel_rate, dt)")
     sensor_obj: Sensor = _component(

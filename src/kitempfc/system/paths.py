@@ -79,9 +79,23 @@ class PathFamily:
         period: float = 2 * math.pi,
         name: str = "path",
     ) -> None:
-        self.name = str(name)
+        if not isinstance(name, str):
+            raise ConfigurationError(f"path family name must be a str, got {name!r} ({type(name).__name__})")
+        self.name = name
         self.period = v.positive("path period", period)
-        self.parameter_names = tuple(str(n) for n in parameter_names)
+        if isinstance(parameter_names, str) or not isinstance(parameter_names, (tuple, list)):
+            raise ConfigurationError(
+                f"path parameter_names must be a tuple of str, got {parameter_names!r} "
+                f"({type(parameter_names).__name__})"
+            )
+        if not all(isinstance(n, str) for n in parameter_names):
+            raise ConfigurationError(f"path parameter names must be str, got {parameter_names!r}")
+        self.parameter_names = tuple(parameter_names)
+        for which, fn in (("theta", theta), ("phi", phi)):
+            if not callable(fn):
+                raise ConfigurationError(
+                    f"path {name!r}: {which} must be a callable (tau, p) -> CasADi expression, got {fn!r}"
+                )
         if len(set(self.parameter_names)) != len(self.parameter_names):
             raise ConfigurationError(f"path parameter names must be unique, got {self.parameter_names}")
         tau = ca.SX.sym("tau")
@@ -184,6 +198,17 @@ class Path:
         max_turn_rate: float = 20.0,
         check_admissibility: bool = True,
     ) -> None:
+        if not isinstance(family, PathFamily):
+            raise ConfigurationError(f"family must be a kitempfc PathFamily, got {family!r} ({type(family).__name__})")
+        if parameters is not None and not isinstance(parameters, Mapping):
+            raise ConfigurationError(
+                f"path parameters must be a mapping name -> value (e.g. {{'h': 0.5}}), got {parameters!r} "
+                f"({type(parameters).__name__})"
+            )
+        if kite is not None and not isinstance(kite, KiteParameters):
+            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {kite!r} ({type(kite).__name__})")
+        if not isinstance(check_admissibility, (bool, np.bool_)):
+            raise ConfigurationError(f"check_admissibility must be True or False, got {check_admissibility!r}")
         self.family = family
         params = dict(parameters or {})
         unknown = set(params) - set(family.parameter_names)
@@ -196,7 +221,8 @@ class Path:
         self.parameters = {n: v.finite(f"path parameter {n}", params[n]) for n in family.parameter_names}
         self.parameter_vector = np.array([self.parameters[n] for n in family.parameter_names], dtype=float)
         self.kite = kite if kite is not None else KiteParameters()
-        self.wind = (float(wind[0]), float(wind[1]))
+        wv = v.vector("path wind (v_x, v_y) [m/s]", wind, 2)
+        self.wind = (float(wv[0]), float(wv[1]))
         self.max_turn_rate = v.positive("max_turn_rate u_gamma_max", max_turn_rate, unit="rad/s")
         self._check_regular_and_inside()
         self._build_unwrapping()
@@ -407,11 +433,15 @@ class Path:
             If the speed is not positive or the turn rate exceeds
             ``max_turn_rate`` [rad/s] (default: the path's) somewhere.
         """
+        if not isinstance(kite, KiteParameters):
+            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {kite!r} ({type(kite).__name__})")
         limit = self.max_turn_rate if max_turn_rate is None else v.positive("max_turn_rate", max_turn_rate)
-        length = kite.tether_length if tether_length is None else tether_length
+        length = kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
+        wv = v.vector("wind (v_x, v_y) [m/s]", wind, 2)
+        z = v.finite("reel_rate", reel_rate, unit="m/s")
         t = self._check_grid()
         q, m = self._raw(t)
-        s = speed(q.T, np.asarray(wind, dtype=float), kite.glide_ratio, length, reel_rate)
+        s = speed(q.T, wv, kite.glide_ratio, length, z)
         k = int(np.argmin(s))
         if not s[k] > 0.0:
             raise PathAssumptionError(

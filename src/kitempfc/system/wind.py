@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _validate as v
+from ..errors import ConfigurationError
 
 __all__ = ["ConstantWind", "GustyWind", "WindModel"]
 
@@ -86,6 +87,9 @@ class GustyWind:
         v.finite("wind direction", self.direction, unit="rad")
         v.nonnegative("turbulence intensity", self.intensity)
         v.positive_int("modes", self.modes)
+        seed = self.seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigurationError(f"wind seed must be an integer >= 0, got {seed!r}")
         rng = np.random.default_rng(self.seed)
         freq = rng.uniform(0.02, 0.5, size=(2, self.modes))
         phase = rng.uniform(0.0, 2 * np.pi, size=(2, self.modes))
