@@ -36,6 +36,10 @@ __all__ = [
 ]
 
 
+#: Longest dead time of :class:`DelayActuator` [simulator steps] (its buffer holds one number per step).
+MAX_DELAY_SAMPLES = 1_000_000
+
+
 # ------------------------------------------------------------------- sensors
 @dataclass(frozen=True)
 class PerfectSensor:
@@ -173,7 +177,7 @@ class DelayActuator:
     Parameters
     ----------
     samples : int
-        Dead time in simulator steps, >= 0.
+        Dead time in simulator steps, ``0 <= samples <= MAX_DELAY_SAMPLES`` (10**6).
     initial : float
         Heading rate [rad/s] applied before the first command arrives. Default 0
         (straight flight).
@@ -185,8 +189,11 @@ class DelayActuator:
 
     def __post_init__(self) -> None:
         d = self.samples
-        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
-            raise ConfigurationError(f"actuator delay samples must be an integer >= 0 (simulator steps), got {d!r}")
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= d <= MAX_DELAY_SAMPLES:
+            raise ConfigurationError(
+                f"actuator delay samples must be an integer >= 0 and <= {MAX_DELAY_SAMPLES} "
+                f"(simulator steps; the buffer holds one number per step), got {d!r}"
+            )
         object.__setattr__(self, "samples", int(d))
         object.__setattr__(self, "initial", v.finite("actuator initial input", self.initial, unit="rad/s"))
         self.reset()

@@ -18,6 +18,9 @@ from ..errors import ConfigurationError
 
 __all__ = ["ConstantWind", "GustyWind", "WindModel"]
 
+#: Most sinusoids per component of :class:`GustyWind` (each is summed at every call).
+MAX_MODES = 10_000
+
 
 @runtime_checkable
 class WindModel(Protocol):
@@ -72,7 +75,7 @@ class GustyWind:
     seed : int
         Seed of the random phases and amplitudes.
     modes : int
-        Number of sinusoids per component, >= 1.
+        Number of sinusoids per component, ``1 <= modes <= MAX_MODES`` (10 000).
     """
 
     speed: float = 10.0
@@ -86,7 +89,8 @@ class GustyWind:
         v.nonnegative("wind speed", self.speed, unit="m/s")
         v.finite("wind direction", self.direction, unit="rad")
         v.nonnegative("turbulence intensity", self.intensity)
-        v.positive_int("modes", self.modes)
+        if v.positive_int("modes", self.modes) > MAX_MODES:
+            raise ConfigurationError(f"modes must be <= {MAX_MODES} sinusoids per component, got {self.modes!r}")
         seed = self.seed
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigurationError(f"wind seed must be an integer >= 0, got {seed!r}")
