@@ -36,6 +36,10 @@ __all__ = [
 ]
 
 
+#: Longest dead time of :class:`DelayActuator` [simulator steps] (its buffer holds one number per step).
+MAX_DELAY_SAMPLES = 1_000_000
+
+
 # ------------------------------------------------------------------- sensors
 @dataclass(frozen=True)
 class PerfectSensor:
@@ -84,11 +88,16 @@ class GaussianNoiseSensor:
 
     def __post_init__(self) -> None:
         raw = self.sigma_q
-        parts = (raw, raw, raw) if isinstance(raw, (int, float, np.floating)) else tuple(raw)
+        if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
+            parts: tuple[object, ...] = (raw, raw, raw)
+        elif isinstance(raw, (tuple, list, np.ndarray)):
+            parts = tuple(raw)
+        else:
+            parts = ()
         if len(parts) != 3:
             raise ConfigurationError(f"sigma_q must be one number or three (theta, phi, gamma), got {raw!r}")
         names = ("sigma_q[theta]", "sigma_q[phi]", "sigma_q[gamma]")
-        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))
+        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))  # type: ignore[arg-type]
         object.__setattr__(self, "sigma_q", sq)
         object.__setattr__(self, "sigma_L", v.nonnegative("sigma_L", self.sigma_L, unit="m"))
         object.__setattr__(self, "sigma_wind", v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s"))
@@ -168,7 +177,7 @@ class DelayActuator:
     Parameters
     ----------
     samples : int
-        Dead time in simulator steps, >= 0.
+        Dead time in simulator steps, ``0 <= samples <= MAX_DELAY_SAMPLES`` (10**6).
     initial : float
         Heading rate [rad/s] applied before the first command arrives. Default 0
         (straight flight).
@@ -180,8 +189,11 @@ class DelayActuator:
 
     def __post_init__(self) -> None:
         d = self.samples
-        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
-            raise ConfigurationError(f"actuator delay samples must be an integer >= 0 (simulator steps), got {d!r}")
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= d <= MAX_DELAY_SAMPLES:
+            raise ConfigurationError(
+                f"actuator delay samples must be an integer >= 0 and <= {MAX_DELAY_SAMPLES} "
+                f"(simulator steps; the buffer holds one number per step), got {d!r}"
+            )
         object.__setattr__(self, "samples", int(d))
         object.__setattr__(self, "initial", v.finite("actuator initial input", self.initial, unit="rad/s"))
         self.reset()
@@ -256,7 +268,8 @@ class ActuatorChain:
     stages: tuple[Actuator, ...]
 
     def __post_init__(self) -> None:
-        stages = tuple(self.stages)
+        raw = self.stages
+        stages = tuple(raw) if isinstance(raw, (tuple, list)) else ()
         bad = [s for s in stages if not isinstance(s, Actuator)]
         if not stages or bad:
             raise ConfigurationError(

@@ -58,3 +58,7 @@ class Backend(Protocol):
     ) -> BackendResult:
         """Solve the NLP from the initial guess ``w0`` for parameters ``p``."""
         ...
+
+    def reset(self) -> None:
+        """Forget everything kept between solves, so that the next solve is that of a fresh back end."""
+        ...

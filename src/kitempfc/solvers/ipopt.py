@@ -142,6 +142,9 @@ class IpoptBackend:
             self.compile_report = CompileReport("interpreted", reason="MX graph (not compiled)")
         self._use_duals = bool(cfg.warm_start)
 
+    def reset(self) -> None:
+        """Nothing to forget: every IPOPT solve starts from the guess and multipliers it is given."""
+
     def solve(
         self,
         w0: NDArray[np.float64],

@@ -14,8 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _validate as v
+from ..errors import ConfigurationError
 
 __all__ = ["ConstantWind", "GustyWind", "WindModel"]
+
+#: Most sinusoids per component of :class:`GustyWind` (each is summed at every call).
+MAX_MODES = 10_000
 
 
 @runtime_checkable
@@ -71,7 +75,7 @@ class GustyWind:
     seed : int
         Seed of the random phases and amplitudes.
     modes : int
-        Number of sinusoids per component, >= 1.
+        Number of sinusoids per component, ``1 <= modes <= MAX_MODES`` (10 000).
     """
 
     speed: float = 10.0
@@ -85,7 +89,11 @@ class GustyWind:
         v.nonnegative("wind speed", self.speed, unit="m/s")
         v.finite("wind direction", self.direction, unit="rad")
         v.nonnegative("turbulence intensity", self.intensity)
-        v.positive_int("modes", self.modes)
+        if v.positive_int("modes", self.modes) > MAX_MODES:
+            raise ConfigurationError(f"modes must be <= {MAX_MODES} sinusoids per component, got {self.modes!r}")
+        seed = self.seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigurationError(f"wind seed must be an integer >= 0, got {seed!r}")
         rng = np.random.default_rng(self.seed)
         freq = rng.uniform(0.02, 0.5, size=(2, self.modes))
         phase = rng.uniform(0.0, 2 * np.pi, size=(2, self.modes))

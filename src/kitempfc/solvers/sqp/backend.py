@@ -105,6 +105,20 @@ class SQPBackend:
         """How the SQP functions were obtained (compiled, cached or interpreted)."""
         return self.workspace.report
 
+    def reset(self) -> None:
+        """Forget what the last solves left behind: QP outputs, the best iterate, the last KKT residual.
+
+        A QP that fails leaves its outputs as the previous QP wrote them; after ``reset()`` the next
+        solve is that of a freshly built back end (the compiled functions and the IPOPT fallback stay).
+        """
+        for ws in (self.workspace, self._second):
+            if ws is not None:
+                ws.clear_outputs()
+        self._best.err = math.inf
+        for arr in (self._best.w, self._best.lam_x, self._best.lam_g):
+            arr.fill(0.0)
+        self.last_kkt = math.nan
+
     def build_fallback(self) -> IpoptBackend:
         """Build the IPOPT fallback now (it is otherwise built at its first use, inside a solve).
 

@@ -256,7 +256,22 @@ static void kl_solve_qp(kl_loop *L, long long hot_start) {
       return;
     }
   }
-  kl_eval(&L->qp, KMPFC_QP);
+  L->qp_view.x[0] = NAN; /* a QP that fails leaves its output as the previous QP wrote it */
+  if (kl_eval(&L->qp, KMPFC_QP)) L->qp_view.cost[0] = NAN;
+}
+
+/* Whether the QP data are usable (iteration.qp_data_finite): finite H, g, A; bounds not NaN. */
+static int kl_qp_data_finite(const kl_qp *q) {
+  casadi_int i;
+  for (i = 0; i < q->n * q->n; ++i)
+    if (!isfinite(q->H[i])) return 0;
+  for (i = 0; i < q->n; ++i)
+    if (!isfinite(q->g[i]) || isnan(q->lbx[i]) || isnan(q->ubx[i])) return 0;
+  for (i = 0; i < q->m * q->n; ++i)
+    if (!isfinite(q->A[i])) return 0;
+  for (i = 0; i < q->m; ++i)
+    if (isnan(q->lba[i]) || isnan(q->uba[i])) return 0;
+  return 1;
 }
 
 /* The QP of the current buffers, for tests: mode 0 DAQP, 1 the hot start alone (returns whether
@@ -373,8 +388,12 @@ CASADI_SYMBOL_EXPORT int KL_API(_run)(void *handle, const kmpfc_loop_options *op
       kl_finish(out, L, 2, it, err, best_err);
       return 2;
     }
+    if (!kl_qp_data_finite(&L->qp_view)) {
+      kl_finish(out, L, 3, it, err, best_err);
+      return 3;
+    }
     kl_solve_qp(L, opts->hot_start);
-    if (!isfinite(L->qp_view.cost[0])) {
+    if (!isfinite(L->qp_view.cost[0]) || !isfinite(L->qp_view.x[0])) {
       kl_finish(out, L, 3, it, err, best_err);
       return 3;
     }

@@ -29,7 +29,6 @@ memory of every slot but keeps them on its free list, and would hand out freed m
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import hashlib
 import math
@@ -252,14 +251,16 @@ class CompiledLoop:
             )
         return int(self._solve_qp(ctypes.c_void_p(self._handle), mode))
 
-    def __del__(self) -> None:
+    def __del__(self, _c_void_p: type[ctypes.c_void_p] = ctypes.c_void_p) -> None:
         handle = getattr(self, "_handle", None)
         free = getattr(self, "_free", None)
         if handle and free is not None:
             self._handle = None
-            # at interpreter shutdown ctypes may already be torn down; the OS frees the memory then
-            with contextlib.suppress(Exception):
-                free(ctypes.c_void_p(handle))
+            # no module globals here (contextlib, ctypes): at interpreter shutdown they may be gone
+            try:
+                free(_c_void_p(handle))
+            except Exception:
+                return  # nothing to report to at shutdown; the OS frees the memory
 
     def run(
         self,

@@ -126,10 +126,13 @@ def python_iterations(
             break
         if stall_check and it == options.stall_iter and err > options.stall_kkt:
             return IterationResult("stalled", it, err)
+        if not qp_data_finite(ws):
+            return IterationResult("qp-failed", it, err)
         if convexify is not None:
             convexify()
+        ws.qp_x[0] = math.nan  # a QP that fails leaves its output as the previous QP wrote it
         solve_qp()
-        if not math.isfinite(ws.qp_cost[0]):
+        if not (math.isfinite(ws.qp_cost[0]) and math.isfinite(ws.qp_x[0])):
             return IterationResult("qp-failed", it, err)
         expand()
         if options.line_search:
@@ -140,6 +143,23 @@ def python_iterations(
             ws.lam_x[:] = ws.lam_x_new
             prep()
     return IterationResult("max-iter", max_iter, err)
+
+
+def qp_data_finite(ws: SQPWorkspace) -> bool:
+    """Whether the condensed QP's data are usable: finite Hessian, gradient and rows, bounds not NaN.
+
+    Row and input bounds may be infinite (one-sided rows); nothing else may be. The C loop makes the
+    same check before each QP.
+    """
+    return bool(
+        np.isfinite(ws.H).all()
+        and np.isfinite(ws.g).all()
+        and np.isfinite(ws.A).all()
+        and not np.isnan(ws.lbA).any()
+        and not np.isnan(ws.ubA).any()
+        and not np.isnan(ws.lbU).any()
+        and not np.isnan(ws.ubU).any()
+    )
 
 
 def line_search(ws: SQPWorkspace, merit: MeritState) -> float:
@@ -176,7 +196,8 @@ def line_search(ws: SQPWorkspace, merit: MeritState) -> float:
     ws.lam_g[:] = ws.lam_g_new
     ws.lam_x[:] = ws.lam_x_new
     ws.prep.eval()
-    if ws.f[0] + nu * ws.viol[0] <= phi0 + 1e-4 * slope:
+    # Python floats: an overflow gives inf (as in the C loop), not a numpy warning
+    if float(ws.f[0]) + nu * float(ws.viol[0]) <= phi0 + 1e-4 * slope:
         return 1.0
     dz = ws.w_new - ws.w_old
     alpha = 1.0
@@ -185,7 +206,7 @@ def line_search(ws: SQPWorkspace, merit: MeritState) -> float:
         np.multiply(dz, alpha, out=ws.w_trial)
         ws.w_trial += ws.w_old
         ws.merit.eval()
-        if ws.merit_f[0] + nu * ws.merit_viol[0] <= phi0 + 1e-4 * alpha * slope:
+        if float(ws.merit_f[0]) + nu * float(ws.merit_viol[0]) <= phi0 + 1e-4 * alpha * slope:
             break
     ws.w[:] = ws.w_trial
     np.subtract(ws.lam_g_new, ws.lam_g_old, out=ws.lam_g)

@@ -133,6 +133,11 @@ class RTIBackend:
         path = self._path_slice
         return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
 
+    def reset(self) -> None:
+        """Forget the prepared QP and the converged SQP's state: the next solve is a cold start."""
+        self._prepared = False
+        self._init.reset()
+
     def build_fallback(self) -> None:
         """Build the IPOPT fallback of the converged SQP used at cold starts and path switches now."""
         self._init.build_fallback()

@@ -124,6 +124,13 @@ class SQPWorkspace:
         self.w_trial = self.merit.inputs[0]
         self.merit_f, self.merit_viol = self.merit.outputs
 
+    def clear_outputs(self) -> None:
+        """Zero the QP's outputs and the best iterate (their state when built)."""
+        for out in self.qp.outputs:
+            out.fill(0.0)
+        for arr in (self.best_w, self.best_lam_x, self.best_lam_g):
+            arr.fill(0.0)
+
     def loop_buffers(self) -> LoopBuffers:
         """The arrays and positions the C loop works on."""
         fns, qp_f = self.functions, self.functions.qp
