@@ -102,7 +102,7 @@ def check_step_result(res: k.StepResult, config: k.MPFCConfig) -> None:
     assert math.isfinite(res.tau)
 
 
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow inside a failing solve's line search
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no numpy overflow anywhere in a step
 @_settings(STEP_EXAMPLES)
 @given(steps=st.lists(_step, min_size=1, max_size=3), fresh=st.booleans())
 def test_step_is_safe(controller: k.MPFController, steps: list[dict[str, Any]], fresh: bool) -> None:
