@@ -304,6 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("bench", "experiments.bench", "solver benchmark: configurations side by side (table, JSON, Markdown)"),
         ("study", "experiments.study", "terminal-constraint study and convergence-field figures"),
         ("identify", "experiments.identify", "fit the speed and turn-rate laws to flight data (JSON, figures)"),
+        ("validate", "experiments.validate", "prediction benchmark of the kite models on flight data (CSV, figure)"),
     ):
         p = sub.add_parser(name, help=help_text)
         try:

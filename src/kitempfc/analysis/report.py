@@ -170,6 +170,8 @@ _FIXED_RESULT_NAMES = frozenset(
         "field_existence.png",
         "proposition6.png",
         "identification.json",
+        "prediction_error.csv",
+        "prediction_error.png",
     }
 )
 
