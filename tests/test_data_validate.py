@@ -10,6 +10,7 @@ import pytest
 
 from kitempfc.cli import main
 from kitempfc.data import load_flight, sample_path
+from kitempfc.data.pathfit import PATH_FIT_COLUMNS, fit_lemniscate
 from kitempfc.data.validate import (
     CSV_COLUMNS,
     MODELS,
@@ -118,6 +119,9 @@ def test_validate_command_on_the_sample(identified, tmp_path, capsys):
     floor = float(by[("true-speed-floor", "traction", 1.0)][3])
     assert floor < float(by[("controller-side", "traction", 1.0)][3]) < float(by[("paper-full", "traction", 1.0)][3])
     assert (out / "prediction_error.png").stat().st_size > 0
+    with (out / "path_fit.csv").open() as fh:
+        paths = list(csv.reader(fh))
+    assert tuple(paths[0]) == PATH_FIT_COLUMNS and [r[0] for r in paths[1:]] == ["1", "2"]
     text = capsys.readouterr().out
     assert "controller-side" in text and "(oracle)" in text
     # same command, same numbers
@@ -154,3 +158,19 @@ def test_validate_refuses_bad_inputs(identified, tmp_path, capsys):
     assert not (tmp_path / "v").exists()
     with pytest.raises(ConfigurationError, match="horizon_s"):
         ValidateConfig(horizons_s=(0.0,))
+
+
+def test_path_fit_recovers_a_known_figure_eight():
+    rng = np.random.default_rng(3)
+    h, a, b, phi0 = 0.62, 0.09, 0.30, -0.02
+    tau = np.sort(rng.uniform(0, 6 * np.pi, 900))
+    theta = h + a * np.sin(2 * tau) + rng.normal(0, 1e-3, tau.size)
+    phi = phi0 + b * np.cos(tau) + rng.normal(0, 1e-3, tau.size)
+    fit = fit_lemniscate(theta, phi, tether_length=np.full(tau.size, 250.0), cycle=4)
+    assert (fit.h, fit.a, fit.b, fit.phi0) == pytest.approx((h, a, b, phi0), abs=3e-4)
+    assert fit.dist_median_rad < 1.5e-3 and fit.dist_median_m == pytest.approx(250 * fit.dist_median_rad)
+    # the mirrored parameters describe the same points: the fit reports a, b >= 0
+    fit2 = fit_lemniscate(theta[::-1].copy(), phi[::-1].copy())
+    assert (fit2.a, fit2.b) == pytest.approx((a, b), abs=3e-4)
+    with pytest.raises(ConfigurationError, match="8 finite samples"):
+        fit_lemniscate(theta[:5], phi[:5])

@@ -172,6 +172,7 @@ _FIXED_RESULT_NAMES = frozenset(
         "identification.json",
         "prediction_error.csv",
         "prediction_error.png",
+        "path_fit.csv",
     }
 )
 

@@ -4,7 +4,9 @@ From every measured state of the test cycles recorded in ``identification.json``
 retraction), each model of :mod:`kitempfc.data.validate` is integrated over each horizon and
 compared with where the kite went. Writes ``OUT2/prediction_error.csv`` (columns
 :data:`kitempfc.data.validate.CSV_COLUMNS`, one row per model, phase and horizon) and, unless
-``--no-plots``, ``prediction_error.png``.
+``--no-plots``, ``prediction_error.png``; and ``path_fit.csv``: the lemniscate fitted to the
+traction phase of every cycle in DATA and the kite's distance to it
+(:mod:`kitempfc.data.pathfit`).
 """
 
 from __future__ import annotations
@@ -15,12 +17,14 @@ import time
 import numpy as np
 
 from ..analysis.report import ResultsDir
+from ..data.pathfit import fit_flight, write_path_csv
 from ..data.validate import MODELS, ORACLE_MODELS, ValidateConfig, Validation, read_params, validate, write_csv
 from .identify import _load
 
-__all__ = ["FIGURE", "TABLE", "add_arguments", "plot", "run"]
+__all__ = ["FIGURE", "PATH_TABLE", "TABLE", "add_arguments", "plot", "run"]
 
 TABLE = "prediction_error.csv"
+PATH_TABLE = "path_fit.csv"
 FIGURE = "prediction_error.png"
 
 
@@ -85,8 +89,10 @@ def run(args: argparse.Namespace) -> int:
     params = read_params(args.params)
     flight = _load(list(args.data))
     res = validate(flight, params, cfg)
+    paths = fit_flight(flight)
     with target.staging() as out:
         write_csv(res.rows, out / TABLE)
+        write_path_csv(paths, str(out / PATH_TABLE))
         if not args.no_plots:
             plot(res, str(out / FIGURE))
     print(f"cycles: test {list(res.test_cycles)} (fit {list(res.fit_cycles)})")
@@ -100,6 +106,13 @@ def run(args: argparse.Namespace) -> int:
             f"{name:30s} {r.phase:10s} {r.horizon_s:5g} {r.pos_err_median_rad * 1e3:8.2f} "
             f"{r.pos_err_p90_rad * 1e3:8.2f} {r.pos_err_median_m:7.2f} {r.heading_err_median_rad:8.3f} {r.n:6d}"
         )
-    print(f"wrote {target.path / TABLE}" + ("" if args.no_plots else f" and {FIGURE}"))
+    print("lemniscate fitted to each traction phase (rad; distance of the kite to it):")
+    print(f"{'cycle':>5s} {'h':>7s} {'a':>7s} {'b':>7s} {'phi0':>8s} {'b/a':>5s} {'median':>8s} {'p90':>8s}")
+    for f in paths:
+        print(
+            f"{f.cycle:5d} {f.h:7.4f} {f.a:7.4f} {f.b:7.4f} {f.phi0:8.4f} {f.b / f.a:5.2f} "
+            f"{f.dist_median_rad:8.4f} {f.dist_p90_rad:8.4f}  ({f.dist_median_m:.1f} m, {f.dist_p90_m:.1f} m)"
+        )
+    print(f"wrote {target.path / TABLE}, {PATH_TABLE}" + ("" if args.no_plots else f" and {FIGURE}"))
     print(f"elapsed {time.perf_counter() - t0:.1f} s")
     return 0
