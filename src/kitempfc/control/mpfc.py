@@ -40,9 +40,24 @@ Choices documented in ``docs/ocp.md``:
   inside the bounds. After a solve that raised, the next step starts cold.
   Input errors (a state outside Q, a non-finite wind, ...) are raised before
   the solve. See ``docs/reliability.md``.
-* **Reset.** :meth:`reset` forgets the plan, the virtual point and the back
-  end's state between solves, so that results do not depend on what was solved
-  before.
+* **Dead-time compensation.** With ``config.input_delay = d * dt > 0`` the
+  ``u_gamma`` commanded at step ``k`` reaches the kite at step ``k + d``. The
+  controller keeps its last ``d`` commands ``(u_tau, u_gamma)``; each step it
+  propagates the measured ``(theta, phi, gamma, tau)`` through the ``d`` pending
+  intervals with the prediction model (``f_discrete``, the step's wind, ``L``,
+  ``z`` and speed) and those inputs, solves the OCP from the predicted state
+  (its speed, unless ``speed_estimate`` is given, computed there), and returns
+  the first input of the plan as the command. The virtual point's rate is
+  delayed with the steering: ``tau`` moves with the ``u_tau`` commanded ``d``
+  samples earlier (``StepResult.tau_rate``), so the pair ``(u_tau, u_gamma)``
+  acts together, as the OCP assumes, and the predicted ``tau`` is exact. After a
+  reset the pending inputs are ``(nominal rate, 0)``: straight flight, as
+  :class:`~kitempfc.sim.components.DelayActuator` with its default ``initial = 0``,
+  and the virtual point keeping pace. ``d = 0`` is the controller without
+  compensation, number for number.
+* **Reset.** :meth:`reset` forgets the plan, the virtual point, the pending
+  inputs and the back end's state between solves, so that results do not depend
+  on what was solved before.
 """
 
 from __future__ import annotations
@@ -51,6 +66,7 @@ import contextlib
 import dataclasses
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -182,6 +198,8 @@ class MPFController:
         self._tau: float | None = None
         self._plan: Plan | None = None
         self._cold_next = False  # after a solve that raised, start the next one cold
+        self._delay = self.config.delay_samples
+        self._pending: deque[tuple[float, float]] | None = None  # the last d commands (u_tau, u_gamma)
 
     # ------------------------------------------------------------- properties
     @property
@@ -228,6 +246,7 @@ class MPFController:
         self._plan = None
         self._tau = tau_value
         self._cold_next = False
+        self._pending = None
         self._reset_backend()
 
     def _reset_backend(self) -> None:
@@ -275,11 +294,14 @@ class MPFController:
         if self._tau is None:
             self._tau = self.initial_tau(m.q)
         tau0 = self._tau
-        x0 = np.array([m.q[0], m.q[1], m.q[2], tau0])
-        p = self.ocp.parameters(x0, m.wind, self.kite.glide_ratio, m.L, m.z, m.s, self._path.parameter_vector)
+        xm = np.array([m.q[0], m.q[1], m.q[2], tau0])
+        p = self.ocp.parameters(xm, m.wind, self.kite.glide_ratio, m.L, m.z, m.s, self._path.parameter_vector)
+        x0, s_start = xm, m.s
+        if self._delay:
+            x0, p, s_start = self._predict(xm, p, m, speed_estimate is None)
 
         t_start = time.perf_counter()
-        sol = self._guarded_solve(x0, p, m.s)
+        sol = self._guarded_solve(x0, p, s_start)
         solve_time = time.perf_counter() - t_start
         w = sol.w
         X = w[self._x_index]
@@ -293,16 +315,22 @@ class MPFController:
             u = U[0].copy()
             self._plan = Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
         else:
-            u, fallback, note = self._fallback_input(m.q, tau0, m.wind, m.L, m.z, m.s)
+            q_start = m.q if not self._delay else x0[:3].copy()
+            u, fallback, note = self._fallback_input(q_start, float(x0[3]), m.wind, m.L, m.z, s_start)
             if note:
                 status = f"{status}; {note}"
         u = self._clip(u)
         fe = self._f_error
-        fe.inputs[0][:] = x0
+        fe.inputs[0][:] = xm
         fe.inputs[1][:] = p
         fe.eval()
         e0 = fe.outputs[0].copy()
-        tau_next = tau0 + self.config.dt * float(u[0])
+        rate: float | None = None
+        pending = self._pending  # set by _predict when there is a dead time
+        if self._delay and pending is not None:
+            pending.append((float(u[0]), float(u[1])))
+            rate = pending.popleft()[0]
+        tau_next = tau0 + self.config.dt * (float(u[0]) if rate is None else rate)
         self._tau = tau_next if math.isfinite(tau_next) else tau0
         return StepResult(
             u=u,
@@ -318,7 +346,41 @@ class MPFController:
             terminal_6d=c6d,
             terminal_6e=c6e,
             fallback=fallback,
+            tau_rate=rate,
         )
+
+    def _predict(
+        self, xm: NDArray[np.float64], p: NDArray[np.float64], m: _Measurement, own_speed: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The state when the next command takes effect: ``xm`` propagated through the pending inputs.
+
+        Returns the predicted ``(theta, phi, gamma, tau)`` (heading wrapped), the NLP parameters
+        starting there and the speed [rad/s] used by the solve (recomputed at the predicted
+        state unless the caller gave an estimate).
+        """
+        pending = self._pending
+        if pending is None:
+            start = (self._nominal_rate(float(xm[3]), m.s), 0.0)
+            pending = self._pending = deque([start] * self._delay)
+        fd = self._f_discrete
+        fin = fd.inputs
+        x = xm
+        for u in pending:
+            fin[0][:] = x
+            fin[1][:] = u
+            fin[2][:] = p
+            fd.eval()
+            x = fd.outputs[0].copy()
+        x[2] = wrap_angle(float(x[2]))
+        s = m.s
+        th, ph = float(x[0]), float(x[1])
+        if own_speed and 0.0 <= th < THETA_MAX and abs(ph) < PHI_MAX and math.isfinite(float(x[2])):
+            s = speed((th, ph, float(x[2])), (float(m.wind[0]), float(m.wind[1])), self.kite.glide_ratio, m.L, m.z)
+        lay = self.ocp.layout
+        p = p.copy()
+        p[lay.x0] = x
+        p[lay.sampled_speed] = s
+        return x, p, s
 
     def _measure(
         self,

@@ -21,13 +21,18 @@ class StepResult:
     Attributes
     ----------
     u : ndarray, shape (2,)
-        Applied input ``(u_tau [1/s], u_gamma [rad/s])``; always finite and in bounds.
+        The command ``(u_tau [1/s], u_gamma [rad/s])``, the first input of the plan; always
+        finite and in bounds. With a dead time ``MPFCConfig.input_delay = d * dt`` it takes
+        effect ``d`` samples later (``d = 0``: at once).
     tau : float
-        Virtual-point parameter at the start of the step.
+        Virtual-point parameter at the start of the step (the measurement time).
     error : ndarray, shape (3,)
-        Path error ``e = q - q_ref(tau)`` at the start of the step (heading wrapped).
+        Path error ``e = q - q_ref(tau)`` of the measured state at the start of the step (heading wrapped).
     x_pred : ndarray, shape (N+1, 4)
-        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate.
+        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate. The plan starts
+        (``x_pred[0]``) from the state predicted for the time the command takes effect,
+        ``input_delay`` after the measurement; without dead time that is the measured state
+        and ``tau``.
     u_pred : ndarray, shape (N, 2)
         Predicted inputs of the returned NLP iterate.
     success : bool
@@ -46,6 +51,10 @@ class StepResult:
         Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied).
     fallback : str
         ``""`` if the NLP solution was applied, else the fallback used.
+    tau_rate : float, optional
+        Rate [1/s] at which the virtual point moves from ``tau`` over the step; ``None``
+        means ``u[0]`` (no dead time). With a dead time it is the ``u_tau`` commanded
+        ``d`` samples earlier, the partner of the ``u_gamma`` the kite now receives.
     """
 
     u: NDArray[np.float64]
@@ -61,6 +70,7 @@ class StepResult:
     terminal_6d: float
     terminal_6e: float
     fallback: str = ""
+    tau_rate: float | None = None
 
 
 class FallbackPolicy(Protocol):

@@ -97,6 +97,14 @@ class MPFCConfig:
         Initial guesses tried at a cold start, best converged cost kept; any of
         :data:`COLD_START_GUESSES` (``"nominal-rate"``, ``"zero-rate"``, ``"reference"``,
         see :mod:`kitempfc.control.mpfc`). One entry = a single cold solve.
+    input_delay : float
+        Known dead time :math:`d\,\delta` [s] of the steering input ``u_gamma`` between the
+        controller's command and the kite, compensated outside the NLP by a predictor
+        (see :mod:`kitempfc.control.mpfc` and ``docs/ocp.md``). Default 0 (none). It must be a
+        whole multiple ``d * dt`` of the sampling time (to 1e-9 relative) with
+        ``0 <= d <= horizon``: the state the plan starts from is an open-loop prediction over
+        the ``d`` pending intervals, and it is not extrapolated further than the horizon
+        ``N * dt`` over which the prediction model is trusted anyway.
 
     Numbers given as strings or numpy scalars are converted (``dt="0.1"`` gives ``0.1``);
     booleans must be ``True`` or ``False``. Instances are hashable and compare by value.
@@ -118,6 +126,7 @@ class MPFCConfig:
     graph: Graph = "SX"
     warm_start: bool = True
     cold_start: tuple[ColdStartGuess, ...] = ("nominal-rate", "zero-rate", "reference")
+    input_delay: float = 0.0
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -161,6 +170,31 @@ class MPFCConfig:
         if not guesses or any(not isinstance(g, str) or g not in COLD_START_GUESSES for g in guesses):
             raise ConfigurationError(f"cold_start must be a non-empty tuple of {COLD_START_GUESSES}, got {raw!r}")
         put("cold_start", guesses)
+        put("input_delay", self._checked_delay())
+
+    def _checked_delay(self) -> float:
+        """``input_delay`` [s] as a float: ``d * dt`` for a whole ``d`` with ``0 <= d <= horizon``."""
+        raw = self.input_delay
+        delay = v.nonnegative("input_delay", raw, unit="s")
+        ratio = delay / self.dt
+        d = round(ratio)
+        if abs(ratio - d) > 1e-9 * max(d, 1):
+            raise ConfigurationError(
+                f"input_delay must be a whole multiple of the sampling time dt = {self.dt} s, got {raw!r} s "
+                f"({ratio:.6g} samples); allowed: d * dt for an integer d with 0 <= d <= horizon = {self.horizon}"
+            )
+        if d > self.horizon:
+            raise ConfigurationError(
+                f"input_delay must be at most horizon * dt = {self.horizon * self.dt:.6g} s (d <= N = "
+                f"{self.horizon} samples: the predictor does not extrapolate beyond the horizon), got {raw!r} s "
+                f"({d} samples); use a longer horizon N or sampling time dt"
+            )
+        return delay
+
+    @property
+    def delay_samples(self) -> int:
+        """Dead time ``d = input_delay / dt`` in samples."""
+        return round(self.input_delay / self.dt)
 
     @property
     def horizon_time(self) -> float:

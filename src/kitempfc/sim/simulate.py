@@ -91,7 +91,7 @@ class SimulationResult:
     ----------
     t : (K,) time [s] at the start of each step
     q : (K, 3) true kite state ``(theta, phi, gamma)`` (heading unwrapped, continuous)
-    tau : (K,) virtual-point parameter (between controller samples advanced at the held ``u_tau``)
+    tau : (K,) virtual-point parameter (between controller samples advanced at the held ``u_tau``, or ``tau_rate``)
     u : (K, 2) the controller's command ``(u_tau, u_gamma)``, held between its samples
     e : (K, 3) path error ``q - q_ref(tau)`` of the true state (heading wrapped)
     L : (K,) true tether length [m]
@@ -539,7 +539,8 @@ def _run_loop(
             e = res.error if est.q is q else path_error(q, path.reference(tau))
             log.sampled[k] = True
         else:
-            tau = res.tau + (t - t_c) * float(res.u[0])
+            rate = res.tau_rate
+            tau = res.tau + (t - t_c) * (float(res.u[0]) if rate is None else rate)
             e = path_error(q, path.reference(tau))
         ug = apply(float(res.u[1]), dt)
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
