@@ -13,6 +13,8 @@ pumping-cycle  (2b) two cycles of reel-out (40 s, z = +0.5 m/s, h = pi/6) and
                reel-in (20 s, z = -1 m/s, h = pi/4), a = 0.2; tether length
                and speed sampled at the horizon start and held; 120 s
 no-terminal    (3) terminal constraints (6d), (6e) off, terminal penalty kept, 30 s
+flight-replay  (extension) the fitted path of a real flight cycle on a plant with the laws
+               identified from flight data (:mod:`kitempfc.data.replay`)
 ============== ==================================================================
 
 The reel-in phase is half as long as the reel-out phase so that the tether
@@ -22,7 +24,7 @@ returns to its initial length (100 m -> 120 m -> 100 m) every cycle.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -170,8 +172,37 @@ def _build() -> dict[str, Scenario]:
     return {s.name: s for s in scenarios}
 
 
-#: The registry of named scenarios.
-SCENARIOS: dict[str, Scenario] = _build()
+def _flight_replay() -> Scenario:
+    from ..data.replay import flight_replay_scenario
+
+    return flight_replay_scenario()
+
+
+class _Registry(Mapping[str, Scenario]):
+    """Named scenarios; the ones built from data (``lazy``) are built at their first look-up."""
+
+    def __init__(self, eager: dict[str, Scenario], lazy: dict[str, Callable[[], Scenario]]) -> None:
+        self._built = dict(eager)
+        self._lazy = dict(lazy)
+        self._order = [*eager, *lazy]
+
+    def __getitem__(self, name: str) -> Scenario:
+        if name not in self._built and name in self._lazy:
+            self._built[name] = self._lazy[name]()
+        return self._built[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._built or name in self._lazy
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+
+#: The registry of named scenarios (``flight-replay`` loads the shipped flight data at its first look-up).
+SCENARIOS: Mapping[str, Scenario] = _Registry(_build(), {"flight-replay": _flight_replay})
 
 
 def scenario_names() -> tuple[str, ...]:

@@ -1,0 +1,668 @@
+r"""Flight replay: the MPFC flies a cycle's fitted path on a plant with the laws identified from flight data.
+
+The plant (:class:`IdentifiedLawPlant`, a :class:`~kitempfc.system.plants.KitePlant`) is the kite on
+the sphere,
+
+.. math:: \dot\vartheta = s\cos\gamma,\quad \dot\varphi\cos\vartheta = s\sin\gamma,\quad \dot L = z,
+
+with
+
+* **speed** :math:`s = v_k/L` from the paper's law with the identified glide ratio :math:`E` and
+  shear exponent :math:`\alpha` (:func:`kitempfc.data.laws.paper_speed`): the wind the simulator
+  passes is the wind at the height ``wind_height`` (the cycle's mean traction height), scaled to the
+  kite's height :math:`h = L\sin\vartheta` (at least the anemometer height) by
+  :math:`(h/h_w)^\alpha`;
+* **heading rate** from the identified turn-rate law on the *set* steering, delayed by its dead time
+  :math:`d` (:func:`kitempfc.data.laws.turn_rate` with ``steering="set"``):
+  :math:`\dot\gamma(t) = c_1 v_a(t)\,\delta_\mathrm{set}(t-d) + c_0 v_a(t) + c_2\,g\cos\vartheta\sin\gamma/v_k`.
+
+The controller commands a heading rate :math:`u_\gamma`. A :class:`SteeringMap` (what a flight
+computer does) inverts the turn-rate law at the *current* state to the set steering
+:math:`\delta_\mathrm{set}` that would give :math:`u_\gamma`, clipped to the kite's range
+:math:`\pm\delta_\mathrm{max}`; the plant turns at the law's rate for the set steering of :math:`d`
+seconds earlier, at the state it has then. Without saturation and without the dead time the map and
+the plant cancel exactly (the heading rate is :math:`u_\gamma`).
+
+Stand-ins for what the law needs and the model does not have (:class:`ReplayModel`, read from the
+*fit* cycles, never from the replayed one):
+
+* **airspeed** :math:`v_a = r\,v_k`, with :math:`r` the least-squares ratio (through the origin) of the
+  Pitot airspeed to the kite speed over the traction samples of the fit cycles;
+* **steering range** :math:`\delta_\mathrm{max}` = the largest :math:`|\delta_\mathrm{set}|` of the fit
+  cycles' traction samples (the range over which the set-steering law was fitted; the *actual*
+  steering saturates earlier, see ``docs/flight-data.md``);
+* the gravity term divides by :math:`\max(v_k, 3\ \mathrm{m/s})` (the identification leaves out the
+  samples below 3 m/s).
+
+:func:`replay_cycle` runs the MPFC (``MPFCConfig(input_delay=d)``) on the cycle's fitted
+lemniscate (:func:`fitted_lemniscate`: :math:`\vartheta = h + a\sin 2\tau`,
+:math:`\varphi = \varphi_0 + b\cos\tau`, free :math:`b/a` and :math:`\varphi_0`, flown in the real
+kite's direction) from the real kite's state at the start of traction, over the traction phase's
+duration, with the measured tether length at its start and the mean reel-out speed, in the mean
+ground wind; it reports the simulated kite's distance to the path next to the real kite's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import _validate as v
+from ..analysis.metrics import compute_metrics
+from ..control.mpfc import MPFController
+from ..errors import ConfigurationError, DataError
+from ..ocp import MPFCConfig
+from ..sim.scenarios import Scenario
+from ..sim.simulate import Phase, SimulationResult, simulate
+from ..solvers import SolverOptions, SQPOptions
+from ..system.model import KiteParameters, speed
+from ..system.paths import Path, PathFamily
+from ..system.plants import PlantState
+from ..system.wind import ConstantWind
+from .laws import REFERENCE_HEIGHT
+from .loader import G0, Flight, FlightCycle
+from .pathfit import LemniscateFit, closest_distance, fit_cycle
+from .validate import LawParams
+
+__all__ = [
+    "FITTED_LEMNISCATE",
+    "MIN_GRAVITY_SPEED",
+    "U_GAMMA_MARGIN",
+    "DistanceStats",
+    "IdentifiedLawPlant",
+    "ReplayModel",
+    "ReplayPlan",
+    "ReplayResult",
+    "ReplayScenario",
+    "SteeringLog",
+    "SteeringMap",
+    "TurnLaw",
+    "fitted_lemniscate",
+    "flight_replay_scenario",
+    "plan_replay",
+    "replay_cycle",
+    "replay_model",
+    "required_turn_rate",
+    "sample_replay_model",
+]
+
+#: Smallest kite speed [m/s] the gravity term of the turn-rate law divides by.
+MIN_GRAVITY_SPEED = 3.0
+
+#: The MPFC's bound u_gamma_max as a multiple of the path's largest required heading rate (:func:`required_turn_rate`).
+#: The kite's own limit is the steering map's saturation, which depends on the state; the controller is
+#: not told it.
+U_GAMMA_MARGIN = 1.5
+
+#: The lemniscate with free size ratio and centre: ``theta = h + a sin 2tau``, ``phi = phi0 + b cos tau``.
+FITTED_LEMNISCATE = PathFamily(
+    lambda tau, p: p["h"] + p["a"] * ca.sin(2 * tau),
+    lambda tau, p: p["phi0"] + p["b"] * ca.cos(tau),
+    ("h", "a", "b", "phi0"),
+    name="fitted-lemniscate",
+)
+
+
+def fitted_lemniscate(h: float, a: float, b: float, phi0: float = 0.0, **kwargs: Any) -> Path:
+    """A :data:`FITTED_LEMNISCATE` path [rad]; ``a < 0`` flies it the other way. ``kwargs`` go to :class:`Path`."""
+    return Path(FITTED_LEMNISCATE, {"h": h, "a": a, "b": b, "phi0": phi0}, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------------ laws
+
+
+@dataclass(frozen=True)
+class TurnLaw:
+    r"""The identified turn-rate law on the set steering (see :func:`kitempfc.data.laws.turn_rate`).
+
+    ``gain`` :math:`c_1` [rad/m], ``offset`` :math:`c_0` [rad/m], ``gravity`` :math:`c_2` [-],
+    ``delay_s`` the dead time :math:`d` [s] of the set steering.
+    """
+
+    gain: float
+    offset: float
+    gravity: float
+    delay_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.gain) and self.gain > 0):
+            raise ConfigurationError(f"turn-rate gain c1 must be finite and > 0 rad/m, got {self.gain!r}")
+        v.finite("turn-rate offset c0", self.offset, unit="rad/m")
+        v.finite("turn-rate gravity c2", self.gravity)
+        v.nonnegative("steering delay_s", self.delay_s, unit="s")
+
+    def _free(self, airspeed: float, theta: float, gamma: float, kite_speed: float) -> float:
+        """The part of the rate that does not depend on the steering [rad/s]."""
+        vk = max(kite_speed, MIN_GRAVITY_SPEED)
+        return self.offset * airspeed + self.gravity * G0 * math.cos(theta) * math.sin(gamma) / vk
+
+    def rate(self, steering: float, airspeed: float, theta: float, gamma: float, kite_speed: float) -> float:
+        """Heading rate [rad/s] for the (already delayed) set ``steering`` [-] at the given state."""
+        return self.gain * airspeed * steering + self._free(airspeed, theta, gamma, kite_speed)
+
+    def steering_for(self, u_gamma: float, airspeed: float, theta: float, gamma: float, kite_speed: float) -> float:
+        """Set steering [-] that gives the heading rate ``u_gamma`` [rad/s] at the given state (not clipped)."""
+        if not airspeed > 0:
+            raise ConfigurationError(f"airspeed must be > 0 m/s to invert the turn-rate law, got {airspeed!r}")
+        return (u_gamma - self._free(airspeed, theta, gamma, kite_speed)) / (self.gain * airspeed)
+
+
+@dataclass(frozen=True)
+class ReplayModel:
+    """Everything the replay plant and the controller take from the identification and the fit cycles.
+
+    Attributes
+    ----------
+    glide_ratio, shear_exponent : float
+        :math:`E`, :math:`\\alpha` of the paper's speed law (traction).
+    turn : TurnLaw
+        Turn-rate law on the set steering (traction).
+    steering_limit : float
+        Range :math:`\\delta_\\mathrm{max}` of the set steering [-] (largest magnitude on the fit cycles).
+    airspeed_ratio : float
+        :math:`r = v_a / v_k` [-] (least squares on the fit cycles).
+    reference_height : float
+        Height of the ground anemometer [m].
+    fit_cycles : tuple of int
+        The cycles these numbers come from.
+    """
+
+    glide_ratio: float
+    shear_exponent: float
+    turn: TurnLaw
+    steering_limit: float
+    airspeed_ratio: float
+    reference_height: float = REFERENCE_HEIGHT
+    fit_cycles: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        v.positive("glide_ratio", self.glide_ratio)
+        v.finite("shear_exponent", self.shear_exponent)
+        if not (math.isfinite(self.steering_limit) and 0 < self.steering_limit <= 1):
+            raise ConfigurationError(
+                f"steering_limit must be in (0, 1] (fraction of the range), got {self.steering_limit!r}"
+            )
+        v.positive("airspeed_ratio", self.airspeed_ratio)
+        v.positive("reference_height", self.reference_height, unit="m")
+
+
+def replay_model(
+    params: LawParams, fit_cycles: Sequence[FlightCycle], *, reference_height: float = REFERENCE_HEIGHT
+) -> ReplayModel:
+    """:class:`ReplayModel` from the traction laws (``read_params(...).laws["traction"]``) and the fit cycles."""
+    if not fit_cycles:
+        raise ConfigurationError("replay_model needs at least one fit cycle, got none")
+    va, vk, ds = [], [], []
+    for c in fit_cycles:
+        m = c.traction & np.isfinite(c.airspeed) & np.isfinite(c.kite_speed) & (c.kite_speed > MIN_GRAVITY_SPEED)
+        va.append(c.airspeed[m])
+        vk.append(c.kite_speed[m])
+        ds.append(np.abs(c.steering_set[c.traction]))
+    a, k = np.concatenate(va), np.concatenate(vk)
+    d = np.concatenate(ds)
+    if a.size == 0 or not np.any(np.isfinite(d)):
+        raise DataError(
+            f"fit cycles {[c.cycle_id for c in fit_cycles]} have no traction samples with airspeed and steering"
+        )
+    ratio = float(np.dot(a, k) / np.dot(k, k))
+    turn = TurnLaw(params.gain, params.offset, params.gravity, params.delay_s)
+    return ReplayModel(
+        params.glide_ratio,
+        params.shear_exponent,
+        turn,
+        float(np.nanmax(d)),
+        ratio,
+        reference_height,
+        tuple(c.cycle_id for c in fit_cycles),
+    )
+
+
+def sample_replay_model(flight: Flight, fit_cycles: Sequence[int]) -> ReplayModel:
+    """Identify the laws on ``fit_cycles`` of ``flight`` (:func:`~kitempfc.data.identify.identify`); the model."""
+    from .identify import IdentifyConfig, identify
+
+    fit = tuple(int(i) for i in fit_cycles)
+    rest = tuple(i for i in flight.cycle_ids if i not in fit) or fit
+    ident = identify(flight, IdentifyConfig(fit_cycles=fit, test_cycles=rest, bootstrap=1))
+    paper = ident.law("speed_paper").params
+    turn = ident.law("turn_rate_set").params
+    params = LawParams(
+        glide_ratio=paper["glide_ratio"].value,
+        shear_exponent=paper["shear_exponent"].value,
+        gain=turn["gain"].value,
+        offset=turn["offset"].value,
+        gravity=turn["gravity"].value,
+        delay_s=turn["delay_s"].value,
+    )
+    return replay_model(params, flight.select(fit).cycles, reference_height=ident.config.reference_height)
+
+
+# ------------------------------------------------------------------------------------------------ plant
+
+
+@dataclass(frozen=True)
+class SteeringMap:
+    """The flight computer's map from a demanded heading rate to the set steering (inverse turn law, clipped)."""
+
+    law: TurnLaw
+    limit: float
+    airspeed_ratio: float
+
+    def airspeed(self, kite_speed: float) -> float:
+        """Airspeed stand-in :math:`v_a = r v_k` [m/s]."""
+        return self.airspeed_ratio * max(kite_speed, 0.0)
+
+    def __call__(self, u_gamma: float, theta: float, gamma: float, kite_speed: float) -> tuple[float, bool]:
+        """``(delta_set, saturated)`` for the demanded ``u_gamma`` [rad/s] at the given state."""
+        va = self.airspeed(max(kite_speed, MIN_GRAVITY_SPEED))
+        raw = self.law.steering_for(u_gamma, va, theta, gamma, kite_speed)
+        clipped = min(max(raw, -self.limit), self.limit)
+        return clipped, clipped != raw
+
+
+@dataclass(frozen=True)
+class SteeringLog:
+    """Per plant step: demanded and applied (delayed) set steering [-], saturation, heading rate, command [rad/s]."""
+
+    demanded: NDArray[np.float64]
+    applied: NDArray[np.float64]
+    saturated: NDArray[np.bool_]
+    turn_rate: NDArray[np.float64]
+    u_gamma: NDArray[np.float64]
+
+
+class IdentifiedLawPlant:
+    """The kite with the identified speed and turn-rate laws and the set steering's dead time (a ``KitePlant``).
+
+    Parameters
+    ----------
+    model : ReplayModel
+    wind_height : float
+        Height [m] at which the wind passed to :meth:`advance` applies (scaled from there to the kite's
+        height with the shear exponent).
+    substeps : int
+        RK4 sub-steps per :meth:`advance` (>= 1).
+    """
+
+    def __init__(self, model: ReplayModel, *, wind_height: float, substeps: int = 4) -> None:
+        self.model = model
+        self.wind_height = v.positive("wind_height", wind_height, unit="m")
+        self.substeps = v.positive_int("plant substeps", substeps)
+        self.steering_map = SteeringMap(model.turn, model.steering_limit, model.airspeed_ratio)
+        self._x = np.zeros(4)
+        self._dt: float | None = None
+        self._buffer: deque[float] = deque()
+        self._log: list[tuple[float, float, bool, float, float]] = []
+
+    def kite_speed(self, x: NDArray[np.float64], wind: NDArray[np.float64], reel_rate: float) -> float:
+        """Tangential kite speed :math:`v_k` [m/s] of the paper's law with the wind sheared to the kite's height."""
+        theta, L = float(x[0]), float(x[3])
+        h = max(L * math.sin(theta), self.model.reference_height)
+        scale = (h / self.wind_height) ** self.model.shear_exponent
+        s = speed(x[:3], (wind[0] * scale, wind[1] * scale), self.model.glide_ratio, L, reel_rate)
+        return float(s) * L
+
+    def _rhs(self, x: NDArray[np.float64], delta: float, wind: NDArray[np.float64], z: float) -> NDArray[np.float64]:
+        vk = self.kite_speed(x, wind, z)
+        s = vk / x[3]
+        va = self.steering_map.airspeed(max(vk, MIN_GRAVITY_SPEED))
+        rate = self.model.turn.rate(delta, va, float(x[0]), float(x[2]), vk)
+        return np.array([s * math.cos(x[2]), s * math.sin(x[2]) / math.cos(x[0]), rate, z])
+
+    def reset(self, q0: NDArray[np.float64], L0: float) -> PlantState:
+        """Start at ``(q0, L0)``; the dead-time buffer is filled at the first step with the steering for u_gamma = 0."""
+        self._x = np.array([*np.asarray(q0, dtype=float).reshape(3), float(L0)])
+        self._dt = None
+        self._buffer = deque()
+        self._log = []
+        return PlantState(self._x[:3].copy(), float(self._x[3]))
+
+    def _delay_steps(self, dt: float) -> int:
+        d = self.model.turn.delay_s
+        n = round(d / dt)
+        if abs(n * dt - d) > 1e-9 * max(1.0, d):
+            raise ConfigurationError(
+                f"plant step dt = {dt!r} s: the steering dead time {d!r} s must be a whole multiple of it "
+                f"({d / dt:.6g} steps); allowed: dt = d / n for an integer n >= 1"
+            )
+        return n
+
+    def advance(self, u_gamma: float, *, wind: NDArray[np.float64], reel_rate: float, dt: float) -> PlantState:
+        """One step of ``dt`` [s]: map ``u_gamma`` to the set steering, turn with the one of ``d`` s earlier."""
+        w = np.asarray(wind, dtype=float)
+        x = self._x
+        vk = self.kite_speed(x, w, reel_rate)
+        demanded, sat = self.steering_map(float(u_gamma), float(x[0]), float(x[2]), vk)
+        if self._dt is None:
+            self._dt = dt
+            n = self._delay_steps(dt)
+            straight, _ = self.steering_map(0.0, float(x[0]), float(x[2]), vk)
+            self._buffer = deque([straight] * n)
+        elif abs(dt - self._dt) > 1e-12 * self._dt:
+            raise ConfigurationError(f"plant step dt changed from {self._dt!r} s to {dt!r} s; allowed: one dt per run")
+        self._buffer.append(demanded)
+        applied = self._buffer.popleft()
+        rate0 = float(self._rhs(x, applied, w, reel_rate)[2])
+        h = dt / self.substeps
+        for _ in range(self.substeps):
+            k1 = self._rhs(x, applied, w, reel_rate)
+            k2 = self._rhs(x + h / 2 * k1, applied, w, reel_rate)
+            k3 = self._rhs(x + h / 2 * k2, applied, w, reel_rate)
+            k4 = self._rhs(x + h * k3, applied, w, reel_rate)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self._x = x
+        self._log.append((demanded, applied, sat, rate0, float(u_gamma)))
+        return PlantState(x[:3].copy(), float(x[3]))
+
+    def log(self) -> SteeringLog:
+        """The steering of every step since :meth:`reset`."""
+        arr = np.array(self._log, dtype=float).reshape(-1, 5)
+        return SteeringLog(arr[:, 0], arr[:, 1], arr[:, 2].astype(bool), arr[:, 3], arr[:, 4])
+
+
+# ------------------------------------------------------------------------------------------------ replay
+
+
+@dataclass(frozen=True)
+class DistanceStats:
+    """Distance to the path: median, 90th percentile and RMS [rad] and [m] over ``n`` samples."""
+
+    median_rad: float
+    p90_rad: float
+    rms_rad: float
+    median_m: float
+    p90_m: float
+    rms_m: float
+    n: int
+
+    @staticmethod
+    def of(dist: NDArray[np.float64], length: NDArray[np.float64]) -> DistanceStats:
+        """Statistics of ``dist`` [rad] (and ``dist * length`` [m])."""
+        if dist.size == 0:
+            nan = math.nan
+            return DistanceStats(nan, nan, nan, nan, nan, nan, 0)
+        dm = dist * length
+        med, p90 = (float(x) for x in np.percentile(dist, [50, 90]))
+        med_m, p90_m = (float(x) for x in np.percentile(dm, [50, 90]))
+        rms = math.sqrt(float(np.mean(dist**2)))
+        rms_m = math.sqrt(float(np.mean(dm**2)))
+        return DistanceStats(med, p90, rms, med_m, p90_m, rms_m, int(dist.size))
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """One replayed cycle: the simulated and the real kite's distance to the cycle's fitted path.
+
+    ``sim`` are the statistics over the samples after convergence (``converge_time`` [s] from
+    :func:`kitempfc.compute_metrics`; when the run has not converged, over ``t >= transient``),
+    ``real`` over every traction sample of the real kite. Distances are the pathfit metric
+    :func:`kitempfc.data.pathfit.closest_distance` for both.
+    """
+
+    cycle: int
+    fit: LemniscateFit
+    path: Path
+    model: ReplayModel
+    config: MPFCConfig
+    simulation: SimulationResult
+    steering: SteeringLog
+    sim_distance: NDArray[np.float64]
+    real_t: NDArray[np.float64]
+    real_theta: NDArray[np.float64]
+    real_phi: NDArray[np.float64]
+    real_distance: NDArray[np.float64]
+    sim: DistanceStats
+    real: DistanceStats
+    converged: bool
+    converge_time: float
+    failures: int
+    saturated_fraction: float
+    wind_speed: float
+    reel_rate: float
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def required_turn_rate(path: Path, kite: KiteParameters, wind: tuple[float, float], reel_rate: float) -> float:
+    """Largest heading rate [rad/s] the path needs on the reference at the model speed (Assumption 4's number)."""
+    g = path.grid(2000)
+    s = speed(g.q.T, wind, kite.glide_ratio, kite.tether_length, reel_rate)
+    metric = np.hypot(g.m[:, 0], g.m[:, 1] * np.cos(g.q[:, 0]))
+    return float(np.max(np.abs(g.m[:, 2]) * np.maximum(s, 0.0) / metric))
+
+
+def _direction(theta: NDArray[np.float64], phi: NDArray[np.float64], fit: LemniscateFit) -> float:
+    """+1 if the real kite moves with increasing tau along the fitted curve, else -1."""
+    tau, _ = closest_distance(theta, phi, (fit.h, fit.a, fit.b, fit.phi0))
+    step = np.angle(np.exp(1j * np.diff(tau)))
+    return 1.0 if float(np.median(step)) >= 0 else -1.0
+
+
+@dataclass(frozen=True)
+class ReplayPlan:
+    """What a replay flies: the cycle, the fitted path, the controller's problem and the schedule.
+
+    ``q0`` the real kite's state at the start of traction, ``L0`` [m] its tether length there,
+    ``reel_rate`` [m/s] the mean traction reel-out speed, ``duration`` [s] the traction phase's,
+    ``wind_speed`` [m/s] the mean ground wind, ``wind_height`` [m] the mean traction height and
+    ``wind_at_height`` [m/s] the ground wind scaled to it (what the plant and the controller get).
+    """
+
+    cycle: FlightCycle
+    model: ReplayModel
+    fit: LemniscateFit
+    path: Path
+    kite: KiteParameters
+    config: MPFCConfig
+    q0: tuple[float, float, float]
+    tau0: float
+    L0: float
+    reel_rate: float
+    duration: float
+    wind_speed: float
+    wind_height: float
+    wind_at_height: float
+    sim_dt: float
+
+    def plant(self) -> IdentifiedLawPlant:
+        """A fresh plant for this replay."""
+        return IdentifiedLawPlant(self.model, wind_height=self.wind_height)
+
+    def phases(self) -> tuple[Phase, ...]:
+        """The single traction phase."""
+        return (Phase("traction", self.path, self.duration, self.reel_rate),)
+
+    def simulate(
+        self,
+        *,
+        config: MPFCConfig | None = None,
+        solver: SolverOptions | None = None,
+        duration: float | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        plant: IdentifiedLawPlant | None = None,
+    ) -> SimulationResult:
+        """Run the closed loop (``config``/``solver``/``duration`` replace the plan's)."""
+        cfg = config if config is not None else self.config
+        controller = MPFController(self.path, self.kite, cfg, solver=solver if solver is not None else SQPOptions())
+        T = self.duration if duration is None else v.positive("duration", duration, unit="s")
+        return simulate(
+            controller,
+            np.asarray(self.q0),
+            self.phases(),
+            wind=ConstantWind(self.wind_at_height, 0.0),
+            plant=plant if plant is not None else self.plant(),
+            tether_length=self.L0,
+            duration=T,
+            dt=self.sim_dt,
+            tau0=self.tau0,
+            name=f"flight-replay-{self.cycle.cycle_id}",
+            meta={"cycle": self.cycle.cycle_id, "fit_cycles": list(self.model.fit_cycles), "config": repr(cfg)},
+            progress=progress,
+        )
+
+
+def plan_replay(
+    cycle: FlightCycle, model: ReplayModel, *, horizon: int = 10, dt: float = 0.2, sim_dt: float = 0.1
+) -> ReplayPlan:
+    """The :class:`ReplayPlan` of ``cycle`` (see :func:`replay_cycle` for the arguments)."""
+    m = cycle.traction
+    idx = np.flatnonzero(m)
+    if idx.size < 20:
+        raise DataError(f"cycle {cycle.cycle_id} has {idx.size} traction samples; the replay needs >= 20")
+    i0, i1 = int(idx[0]), int(idx[-1])
+    delay = round(model.turn.delay_s / v.positive("dt", dt, unit="s")) * dt
+    if not horizon * dt > delay:
+        raise ConfigurationError(
+            f"horizon N * dt = {horizon * dt:g} s must exceed the dead time {delay:g} s (rounded to dt = {dt:g} s); "
+            "allowed: a longer N or dt"
+        )
+    fit = fit_cycle(cycle)
+    th, ph = cycle.theta[m], cycle.phi[m]
+    sign = _direction(th, ph, fit)
+    wind_speed = float(np.mean(cycle.wind_speed[m]))
+    wind_height = float(np.mean(np.maximum(cycle.height[m], model.reference_height)))
+    w_kite = wind_speed * (wind_height / model.reference_height) ** model.shear_exponent
+    L0 = float(cycle.tether_length[i0])
+    z = float(np.mean(cycle.reel_rate[m]))
+    T = float(cycle.t[i1] - cycle.t[i0])
+    kite = KiteParameters(glide_ratio=model.glide_ratio, tether_length=L0)
+    probe = fitted_lemniscate(fit.h, sign * fit.a, fit.b, fit.phi0, check_admissibility=False)
+    u_max = U_GAMMA_MARGIN * required_turn_rate(probe, kite, (w_kite, 0.0), z)
+    config = MPFCConfig(horizon=horizon, dt=dt, input_delay=delay, u_gamma_max=u_max)
+    path = fitted_lemniscate(fit.h, sign * fit.a, fit.b, fit.phi0, kite=kite, wind=(w_kite, 0.0), max_turn_rate=u_max)
+    q0 = (float(cycle.theta[i0]), float(cycle.phi[i0]), float(cycle.gamma[i0]))
+    tau0 = float(closest_distance(np.array(q0[:1]), np.array(q0[1:2]), (fit.h, sign * fit.a, fit.b, fit.phi0))[0][0])
+    return ReplayPlan(
+        cycle, model, fit, path, kite, config, q0, tau0, L0, z, T, wind_speed, wind_height, w_kite, sim_dt
+    )
+
+
+def replay_cycle(
+    cycle: FlightCycle,
+    model: ReplayModel,
+    *,
+    horizon: int = 10,
+    dt: float = 0.2,
+    sim_dt: float = 0.1,
+    solver: SolverOptions | None = None,
+    transient: float = 10.0,
+    duration: float | None = None,
+) -> ReplayResult:
+    """Fly the MPFC on ``cycle``'s fitted lemniscate with the :class:`IdentifiedLawPlant` of ``model``.
+
+    ``horizon`` N and ``dt`` [s] of the controller (the horizon ``N dt`` must exceed the dead time,
+    which is rounded to a whole number of ``dt``); ``sim_dt`` [s] the plant step (a divisor of ``dt``
+    and of the dead time); ``duration`` [s] defaults to the traction phase's; ``transient`` [s] is
+    left out of the statistics when the run has not converged.
+    """
+    plan = plan_replay(cycle, model, horizon=horizon, dt=dt, sim_dt=sim_dt)
+    plant = plan.plant()
+    res = plan.simulate(solver=solver, duration=duration, plant=plant)
+    steering = plant.log()
+    m = cycle.traction
+    fit = plan.fit
+    p = (fit.h, fit.a, fit.b, fit.phi0)
+    _, dsim = closest_distance(res.q[:, 0], res.q[:, 1], p)
+    th, ph = cycle.theta[m], cycle.phi[m]
+    _, dreal = closest_distance(th, ph, p)
+    metrics = compute_metrics(res)
+    tc = metrics.converge_time
+    converged = math.isfinite(tc) and tc >= 0
+    late = res.t >= (tc if converged else transient) - 1e-9
+    i0 = int(np.flatnonzero(m)[0])
+    wind = np.array([plan.wind_at_height, 0.0])
+    speed_sim = np.array(
+        [plant.kite_speed(np.array([*q, L]), wind, plan.reel_rate) for q, L in zip(res.q, res.L, strict=True)]
+    )
+    return ReplayResult(
+        cycle=cycle.cycle_id,
+        fit=fit,
+        path=plan.path,
+        model=model,
+        config=plan.config,
+        simulation=res,
+        steering=steering,
+        sim_distance=dsim,
+        real_t=np.asarray(cycle.t[m] - cycle.t[i0], dtype=float),
+        real_theta=np.asarray(th, dtype=float),
+        real_phi=np.asarray(ph, dtype=float),
+        real_distance=dreal,
+        sim=DistanceStats.of(dsim[late], res.L[late]),
+        real=DistanceStats.of(dreal, cycle.tether_length[m]),
+        converged=converged,
+        converge_time=tc,
+        failures=int(metrics.failures),
+        saturated_fraction=float(np.mean(steering.saturated)) if steering.saturated.size else 0.0,
+        wind_speed=plan.wind_speed,
+        reel_rate=plan.reel_rate,
+        extra={
+            "wind_at_height": plan.wind_at_height,
+            "wind_height_m": plan.wind_height,
+            "u_gamma_max": plan.config.u_gamma_max,
+            "L0_m": plan.L0,
+            "kite_speed_mean_sim": float(np.mean(speed_sim)),
+            "kite_speed_mean_real": float(np.mean(cycle.kite_speed[m])),
+        },
+    )
+
+
+# ------------------------------------------------------------------------------------------------ scenario
+
+#: Cycle the ``flight-replay`` scenario flies and the cycle its laws are identified on (the shipped sample).
+SCENARIO_CYCLE = 2
+SCENARIO_FIT_CYCLE = 1
+
+
+@dataclass(frozen=True)
+class ReplayScenario(Scenario):
+    """A :class:`~kitempfc.sim.scenarios.Scenario` that flies a :class:`ReplayPlan` on its identified-law plant."""
+
+    plan: ReplayPlan | None = None
+
+    def run(
+        self,
+        *,
+        duration: float | None = None,
+        config: MPFCConfig | None = None,
+        solver: SolverOptions | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> SimulationResult:
+        """Simulate the replay (``config``/``solver``/``duration`` replace the scenario's)."""
+        if self.plan is None:
+            raise ConfigurationError(
+                f"scenario {self.name!r} has no replay plan; build it with flight_replay_scenario()"
+            )
+        return self.plan.simulate(
+            config=config if config is not None else self.config,
+            solver=solver if solver is not None else self.solver,
+            duration=duration,
+            progress=progress,
+        )
+
+
+def flight_replay_scenario() -> ReplayScenario:
+    """The ``flight-replay`` scenario: cycle 2 of the shipped sample, laws identified on cycle 1."""
+    from .loader import load_flight, sample_path
+
+    flight = load_flight(sample_path())
+    model = sample_replay_model(flight, [SCENARIO_FIT_CYCLE])
+    plan = plan_replay(flight.cycle(SCENARIO_CYCLE), model)
+    return ReplayScenario(
+        "flight-replay",
+        f"MPFC on the fitted lemniscate of sample cycle {SCENARIO_CYCLE}; plant with the laws and the 1 s "
+        f"steering dead time identified on cycle {SCENARIO_FIT_CYCLE} (docs/flight-data.md, Replay).",
+        plan.config,
+        plan.phases(),
+        plan.duration,
+        q0=plan.q0,
+        kite=plan.kite,
+        wind=ConstantWind(plan.wind_at_height, 0.0),
+        paper="extension: flight-data replay",
+        plan=plan,
+    )
