@@ -400,9 +400,10 @@ class DistanceStats:
 class ReplayResult:
     """One replayed cycle: the simulated and the real kite's distance to the cycle's fitted path.
 
-    ``sim`` are the statistics over the samples after convergence (``converge_time`` [s] from
-    :func:`kitempfc.compute_metrics`; when the run has not converged, over ``t >= transient``),
-    ``real`` over every traction sample of the real kite. Distances are the pathfit metric
+    ``sim`` are the statistics over the samples at ``t >= transient`` (the approach left out, the same
+    window for every cycle), ``real`` over every traction sample of the real kite. ``converged`` and
+    ``converge_time`` [s] are those of :func:`kitempfc.compute_metrics` (position error to the virtual
+    point below its tolerance for its dwell time; NaN when not met). Distances are the pathfit metric
     :func:`kitempfc.data.pathfit.closest_distance` for both.
     """
 
@@ -551,7 +552,7 @@ def replay_cycle(
     dt: float = 0.2,
     sim_dt: float = 0.1,
     solver: SolverOptions | None = None,
-    transient: float = 10.0,
+    transient: float = 15.0,
     duration: float | None = None,
 ) -> ReplayResult:
     """Fly the MPFC on ``cycle``'s fitted lemniscate with the :class:`IdentifiedLawPlant` of ``model``.
@@ -559,8 +560,9 @@ def replay_cycle(
     ``horizon`` N and ``dt`` [s] of the controller (the horizon ``N dt`` must exceed the dead time,
     which is rounded to a whole number of ``dt``); ``sim_dt`` [s] the plant step (a divisor of ``dt``
     and of the dead time); ``duration`` [s] defaults to the traction phase's; ``transient`` [s] is
-    left out of the statistics when the run has not converged.
+    left out of the statistics (the approach from the real kite's initial state).
     """
+    v.nonnegative("transient", transient, unit="s")
     plan = plan_replay(cycle, model, horizon=horizon, dt=dt, sim_dt=sim_dt)
     plant = plan.plant()
     res = plan.simulate(solver=solver, duration=duration, plant=plant)
@@ -574,7 +576,7 @@ def replay_cycle(
     metrics = compute_metrics(res)
     tc = metrics.converge_time
     converged = math.isfinite(tc) and tc >= 0
-    late = res.t >= (tc if converged else transient) - 1e-9
+    late = res.t >= transient - 1e-9
     i0 = int(np.flatnonzero(m)[0])
     wind = np.array([plan.wind_at_height, 0.0])
     speed_sim = np.array(
@@ -606,6 +608,7 @@ def replay_cycle(
             "wind_height_m": plan.wind_height,
             "u_gamma_max": plan.config.u_gamma_max,
             "L0_m": plan.L0,
+            "transient_s": float(transient),
             "kite_speed_mean_sim": float(np.mean(speed_sim)),
             "kite_speed_mean_real": float(np.mean(cycle.kite_speed[m])),
         },
