@@ -29,8 +29,8 @@ Stand-ins for what the law needs and the model does not have (:class:`ReplayMode
 * **airspeed** :math:`v_a = r\,v_k`, with :math:`r` the least-squares ratio (through the origin) of the
   Pitot airspeed to the kite speed over the traction samples of the fit cycles;
 * **steering range** :math:`\delta_\mathrm{max}` = the largest :math:`|\delta_\mathrm{set}|` of the fit
-  cycles' traction samples (the range over which the set-steering law was fitted; the *actual*
-  steering saturates earlier, see ``docs/flight-data.md``);
+  cycles' traction samples (the range over which the set-steering law was fitted; compare the
+  *actual* steering's saturation in ``docs/flight-data.md``);
 * the gravity term divides by :math:`\max(v_k, 3\ \mathrm{m/s})` (the identification leaves out the
   samples below 3 m/s).
 
@@ -628,25 +628,19 @@ class ReplayScenario(Scenario):
 
     plan: ReplayPlan | None = None
 
-    def run(
+    def _simulate(
         self,
-        *,
-        duration: float | None = None,
-        config: MPFCConfig | None = None,
-        solver: SolverOptions | None = None,
-        progress: Callable[[int, int], None] | None = None,
+        cfg: MPFCConfig,
+        options: SolverOptions,
+        dur: float,
+        progress: Callable[[int, int], None] | None,
     ) -> SimulationResult:
-        """Simulate the replay (``config``/``solver``/``duration`` replace the scenario's)."""
+        """Simulate the replay on its identified-law plant (called by :meth:`Scenario.run`)."""
         if self.plan is None:
             raise ConfigurationError(
                 f"scenario {self.name!r} has no replay plan; build it with flight_replay_scenario()"
             )
-        return self.plan.simulate(
-            config=config if config is not None else self.config,
-            solver=solver if solver is not None else self.solver,
-            duration=duration,
-            progress=progress,
-        )
+        return self.plan.simulate(config=cfg, solver=options, duration=dur, progress=progress)
 
 
 def flight_replay_scenario() -> ReplayScenario:
@@ -658,8 +652,9 @@ def flight_replay_scenario() -> ReplayScenario:
     plan = plan_replay(flight.cycle(SCENARIO_CYCLE), model)
     return ReplayScenario(
         "flight-replay",
-        f"MPFC on the fitted lemniscate of sample cycle {SCENARIO_CYCLE}; plant with the laws and the 1 s "
-        f"steering dead time identified on cycle {SCENARIO_FIT_CYCLE} (docs/flight-data.md, Replay).",
+        f"MPFC on the fitted lemniscate of sample cycle {SCENARIO_CYCLE}; plant with the laws and the "
+        f"{model.turn.delay_s:g} s steering dead time identified on cycle {SCENARIO_FIT_CYCLE} "
+        "(docs/flight-data.md, Replay).",
         plan.config,
         plan.phases(),
         plan.duration,

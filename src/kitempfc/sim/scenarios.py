@@ -104,6 +104,16 @@ class Scenario:
         cfg = config if config is not None else self.config
         options = solver if solver is not None else self.solver
         dur = self.duration if duration is None else v.positive("duration", duration, unit="s")
+        return self._simulate(cfg, options, dur, progress)
+
+    def _simulate(
+        self,
+        cfg: MPFCConfig,
+        options: SolverOptions,
+        dur: float,
+        progress: Callable[[int, int], None] | None,
+    ) -> SimulationResult:
+        """The run itself, with the arguments of :meth:`run` resolved (scenarios with their own plant override it)."""
         controller = MPFController(self.phases[0].path, self.kite, cfg, solver=options)
         return simulate(
             controller,
