@@ -21,7 +21,7 @@ from kitempfc.data.replay import (
     sample_replay_model,
 )
 from kitempfc.errors import ConfigurationError, KiteMPFCError
-from kitempfc.sim.scenarios import SCENARIOS, get_scenario, scenario_names
+from kitempfc.sim.scenarios import EXTENSION_SCENARIOS, SCENARIOS, get_scenario, scenario_names
 
 LAW = TurnLaw(gain=0.15, offset=0.003, gravity=0.3, delay_s=1.0)
 MODEL = ReplayModel(2.5, 0.24, LAW, 0.35, 1.0, fit_cycles=(1,))
@@ -117,8 +117,8 @@ def test_plan_refuses_a_horizon_shorter_than_the_dead_time() -> None:
 
 
 def test_flight_replay_is_registered_lazily() -> None:
-    assert "flight-replay" in SCENARIOS
-    assert "flight-replay" in scenario_names()
+    assert "flight-replay" in SCENARIOS and "flight-replay" in EXTENSION_SCENARIOS
+    assert "flight-replay" not in scenario_names()  # the paper's scenarios only
     sc = get_scenario("flight-replay")
     assert sc.config.input_delay == pytest.approx(1.0)
     assert sc.config.horizon * sc.config.dt > sc.config.input_delay

@@ -39,7 +39,15 @@ from ..system.paths import lemniscate
 from ..system.wind import ConstantWind, WindModel
 from .simulate import Phase, SimulationResult, simulate
 
-__all__ = ["INITIAL_STATE", "SCENARIOS", "Scenario", "get_scenario", "run_scenario", "scenario_names"]
+__all__ = [
+    "EXTENSION_SCENARIOS",
+    "INITIAL_STATE",
+    "SCENARIOS",
+    "Scenario",
+    "get_scenario",
+    "run_scenario",
+    "scenario_names",
+]
 
 #: Initial kite state ``(theta, phi, gamma)`` of every scenario: 0.25 rad above
 #: the crossing of the lemniscate, heading east (off the path in position and heading).
@@ -189,12 +197,14 @@ def _flight_replay() -> Scenario:
 
 
 class _Registry(Mapping[str, Scenario]):
-    """Named scenarios; the ones built from data (``lazy``) are built at their first look-up."""
+    """Named scenarios. Iteration (and so ``kitempfc list`` and ``reproduce``) gives the paper's
+    scenarios; the extensions built from data (``lazy``) are found by name and built at their first
+    look-up (their names: :data:`EXTENSION_SCENARIOS`)."""
 
     def __init__(self, eager: dict[str, Scenario], lazy: dict[str, Callable[[], Scenario]]) -> None:
         self._built = dict(eager)
         self._lazy = dict(lazy)
-        self._order = [*eager, *lazy]
+        self._order = list(eager)
 
     def __getitem__(self, name: str) -> Scenario:
         if name not in self._built and name in self._lazy:
@@ -202,7 +212,7 @@ class _Registry(Mapping[str, Scenario]):
         return self._built[name]
 
     def __contains__(self, name: object) -> bool:
-        return name in self._built or name in self._lazy
+        return name in self._order or name in self._lazy
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._order)
@@ -211,8 +221,13 @@ class _Registry(Mapping[str, Scenario]):
         return len(self._order)
 
 
-#: The registry of named scenarios (``flight-replay`` loads the shipped flight data at its first look-up).
-SCENARIOS: Mapping[str, Scenario] = _Registry(_build(), {"flight-replay": _flight_replay})
+_EXTENSIONS: dict[str, Callable[[], Scenario]] = {"flight-replay": _flight_replay}
+#: Names of the scenarios beyond the paper's, looked up by name (``get_scenario``, ``kitempfc run``).
+EXTENSION_SCENARIOS: tuple[str, ...] = tuple(_EXTENSIONS)
+
+#: The registry of named scenarios: iterates the paper's; ``flight-replay`` (loads the shipped
+#: flight data at its first look-up) is found by name.
+SCENARIOS: Mapping[str, Scenario] = _Registry(_build(), _EXTENSIONS)
 
 
 def scenario_names() -> tuple[str, ...]:
@@ -225,7 +240,8 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ConfigurationError(f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}") from None
+        valid = ", ".join([*SCENARIOS, *EXTENSION_SCENARIOS])
+        raise ConfigurationError(f"unknown scenario {name!r}; valid scenarios: {valid}") from None
 
 
 def run_scenario(
