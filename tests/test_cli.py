@@ -67,3 +67,16 @@ def test_reproduce_subset(tmp_path):
     assert proc.returncode == 0, proc.stderr
     for f in ("fig2_flight.png", "fig3_states.png", "fig4_errors.png", "summary.csv", "summary.md", "nominal.csv"):
         assert (tmp_path / f).stat().st_size > 0
+
+
+def test_list_shows_the_extension_scenarios_apart(capsys):
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split()[0] for ln in lines] == [
+        "nominal",
+        "sampled-speed",
+        "pumping-cycle",
+        "no-terminal",
+        "flight-replay",
+    ]
+    assert "not in reproduce" in lines[-1]

@@ -26,7 +26,7 @@ from typing import Any, NoReturn
 from tqdm import tqdm
 
 from .errors import KiteMPFCError
-from .sim.scenarios import SCENARIOS, get_scenario, scenario_names
+from .sim.scenarios import EXTENSION_SCENARIOS, SCENARIOS, get_scenario, scenario_names
 
 __all__ = ["MAX_DURATION_S", "build_parser", "duration_arg", "int_arg", "main", "positive_float_arg"]
 
@@ -153,6 +153,8 @@ def _progress(enabled: bool) -> Callable[[str, int], Callable[[int, int], None]]
 def _cmd_list(args: argparse.Namespace) -> int:
     for name, sc in SCENARIOS.items():
         print(f"{name:15s} {sc.duration:6.0f} s  {sc.description}")
+    for name in EXTENSION_SCENARIOS:  # built on first use (they may load data); not part of reproduce
+        print(f"{name:15s}          (extension, not in reproduce) see docs/flight-data.md")
     return 0
 
 
