@@ -340,7 +340,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if extra and not getattr(args, "unavailable", False):
                 parser.error(f"unrecognized arguments: {' '.join(extra)}")
             if getattr(args, "scenario", None) is not None and args.command == "run" and args.scenario not in SCENARIOS:
-                parser.error(f"unknown scenario {args.scenario!r}; valid scenarios: {', '.join(scenario_names())}")
+                valid = ", ".join([*scenario_names(), *EXTENSION_SCENARIOS])
+                parser.error(f"unknown scenario {args.scenario!r}; valid scenarios: {valid}")
             if args.command == "reproduce" and args.scenarios:
                 bad = ", ".join(repr(s) for s in args.scenarios if s not in SCENARIOS)
                 if bad:

@@ -250,10 +250,8 @@ class MPFController:
         self._reset_backend()
 
     def _reset_backend(self) -> None:
-        """Clear what the back end keeps between solves (its ``reset()``; a no-op where there is none)."""
-        reset = getattr(self.backend, "reset", None)
-        if callable(reset):
-            reset()
+        """Clear what the back end keeps between solves (:meth:`Backend.reset`)."""
+        self.backend.reset()
 
     def initial_tau(self, q: ArrayLike) -> float:
         """The documented initial virtual point: argmin over tau of ``||e(q, tau)||_{Q_f}``."""
