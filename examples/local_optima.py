@@ -46,8 +46,8 @@ def main() -> None:
             ctrl.reset()
             r = ctrl.step(q)
             failed += not r.success
-            stalled += bool(r.success and r.u_pred[:, 0].max() < 1e-3)
-            c.append(r.cost if r.success else np.inf)
+            stalled += bool(r.success and r.plan.u_pred[:, 0].max() < 1e-3)
+            c.append(r.plan.cost if r.success else np.inf)
             times.append(r.solve_time)
         costs.append(np.array(c))
         rows.append((label, failed, stalled, float(np.median(times))))

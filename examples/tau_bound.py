@@ -54,8 +54,9 @@ def warm_against_cold() -> None:
     cold.reset(tau=last.tau)
     again = cold.step(q, wind=wind)
     print(
-        f"60 deg, t = 10 s: warm-started cost {last.cost:.4g} (u_tau {last.u[0]:.4g} 1/s), cold multi-start "
-        f"from the same state and tau {again.cost:.4g} (u_tau {again.u[0]:.4g} 1/s): ratio {last.cost / again.cost:.3g}"
+        f"60 deg, t = 10 s: warm-started cost {last.plan.cost:.4g} (u_tau {last.u[0]:.4g} 1/s), cold multi-start "
+        f"from the same state and tau {again.plan.cost:.4g} (u_tau {again.u[0]:.4g} 1/s): "
+        f"ratio {last.plan.cost / again.plan.cost:.3g}"
     )
 
 

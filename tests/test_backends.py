@@ -267,8 +267,8 @@ def test_cold_solver_sqp_finds_the_ipopt_cold_start_minimum_without_ipopt() -> N
     assert ctrl.backend.options.cold_solver == "sqp"
     res = ctrl.step(Q0)
     assert res.success and ctrl.backend.n_fallbacks == 0
-    assert res.cost == pytest.approx(ref.cost, rel=1e-7)
-    assert np.max(np.abs(res.u_pred - ref.u_pred)) <= 1e-4
+    assert res.plan.cost == pytest.approx(ref.plan.cost, rel=1e-7)
+    assert np.max(np.abs(res.plan.u_pred - ref.plan.u_pred)) <= 1e-4
 
 
 def test_solver_is_chosen_by_its_option_object() -> None:
@@ -337,7 +337,7 @@ def test_rti_respects_bounds_and_tracks_the_path() -> None:
     assert isinstance(ctrl.backend, RTIBackend)
     lb, ub = ctrl.ocp.lbw[ctrl.ocp.u_index], ctrl.ocp.ubw[ctrl.ocp.u_index]
     plans = []
-    res = simulate(ctrl, Q0, [Phase("nominal", path, 15.0)], on_step=lambda rec: plans.append(rec.result.u_pred))
+    res = simulate(ctrl, Q0, [Phase("nominal", path, 15.0)], on_step=lambda rec: plans.append(rec.result.plan.u_pred))
     assert len(plans) == res.t.size
     assert res.success.all()
     assert set(res.status[1:]) == {"rti"}

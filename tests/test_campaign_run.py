@@ -30,6 +30,7 @@ from kitempfc.campaign.metrics import TIMING_METRICS
 from kitempfc.cli import main
 from kitempfc.control.types import StepResult
 from kitempfc.errors import ConfigurationError, DataError
+from kitempfc.system.plants import InputKind
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "examples" / "campaigns" / "smoke.toml"
@@ -168,8 +169,11 @@ def test_resume_runs_exactly_the_missing_runs(tiny_local, tmp_path):
 class _Straight:
     """A controller of the test: flies straight (u_gamma = 0), the virtual point standing still."""
 
+    command_kind = InputKind.HEADING_RATE
+    command_bound = 1.0
+
     def __init__(self, setup):
-        self.config = setup.config
+        self.dt = setup.config.dt
         self.kite = setup.kite
 
     def reset(self, tau=None):
@@ -179,8 +183,7 @@ class _Straight:
         pass
 
     def step(self, q, *, wind=None, tether_length=None, reel_rate=0.0):
-        z3 = np.zeros(3)
-        return StepResult(np.zeros(2), 0.0, z3, np.zeros((2, 4)), np.zeros((1, 2)), True, "ok", 0, 0.0, 0.0, 0.0, 0.0)
+        return StepResult(np.zeros(2), 0.0, np.zeros(3), True, "ok", 0, 0.0)
 
 
 def test_failed_and_crashed_runs_are_recorded_and_do_not_stop_the_campaign(tmp_path):

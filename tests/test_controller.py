@@ -20,13 +20,13 @@ def test_step_result_shapes_and_bounds(ctrl):
     res = ctrl.step([0.6, 0.2, 0.3])
     assert res.success, res.status
     assert res.u.shape == (2,)
-    assert res.x_pred.shape == (11, 4)
-    assert res.u_pred.shape == (10, 2)
+    assert res.plan.x_pred.shape == (11, 4)
+    assert res.plan.u_pred.shape == (10, 2)
     assert res.iterations > 0
     assert res.solve_time > 0
-    assert np.all(res.u_pred[:, 0] >= -1e-9)
-    assert np.all(np.abs(res.u_pred[:, 1]) <= 20.0 + 1e-9)
-    np.testing.assert_allclose(res.x_pred[0, :3], [0.6, 0.2, 0.3], atol=1e-8)
+    assert np.all(res.plan.u_pred[:, 0] >= -1e-9)
+    assert np.all(np.abs(res.plan.u_pred[:, 1]) <= 20.0 + 1e-9)
+    np.testing.assert_allclose(res.plan.x_pred[0, :3], [0.6, 0.2, 0.3], atol=1e-8)
 
 
 def test_terminal_constraints_hold_at_solution(ctrl):
@@ -38,7 +38,7 @@ def test_terminal_constraints_hold_at_solution(ctrl):
         ctrl.reset()
         res = ctrl.step(q)
         assert res.success, res.status
-        xN, uN = res.x_pred[-1], res.u_pred[-1]
+        xN, uN = res.plan.x_pred[-1], res.plan.u_pred[-1]
         e = k.path_error(xN[:3], path.reference(xN[3]))
         m = path.tangent(xN[3])
         s = speed(xN[:3], (10.0, 0.0), 5.0, 100.0, 0.0)
@@ -47,21 +47,21 @@ def test_terminal_constraints_hold_at_solution(ctrl):
         c6e = e @ Qf @ m
         assert c6d <= 1e-6
         assert c6e >= -1e-6
-        assert c6d == pytest.approx(res.terminal_6d, abs=1e-8)
-        assert c6e == pytest.approx(res.terminal_6e, abs=1e-8)
+        assert c6d == pytest.approx(res.plan.terminal_6d, abs=1e-8)
+        assert c6e == pytest.approx(res.plan.terminal_6e, abs=1e-8)
 
 
 def test_prediction_is_rk4_of_the_model(ctrl):
     ctrl.reset()
     res = ctrl.step([0.6, 0.2, 0.3])
     # integrate the first interval finely with the model: RK4 with one step is close
-    x = res.x_pred[0].copy()
-    u = res.u_pred[0]
+    x = res.plan.x_pred[0].copy()
+    u = res.plan.u_pred[0]
     h = 0.1 / 200
     for _ in range(200):
         s = speed(x[:3], (10.0, 0.0), 5.0, 100.0)
         x = x + h * np.concatenate([k.dynamics(x[:3], u[1], s), [u[0]]])
-    np.testing.assert_allclose(res.x_pred[1], x, atol=1e-4)
+    np.testing.assert_allclose(res.plan.x_pred[1], x, atol=1e-4)
 
 
 def test_without_terminal_constraints_rows_absent():
@@ -97,12 +97,12 @@ def test_sampled_speed_prediction_holds_speed():
     c = k.MPFController(k.lemniscate(), config=k.MPFCConfig(prediction="sampled-speed"))
     res = c.step([0.6, 0.2, 0.3], speed_estimate=0.3)
     for j in range(3):  # each interval is the model integrated with s = 0.3 held
-        x = res.x_pred[j].copy()
-        u = res.u_pred[j]
+        x = res.plan.x_pred[j].copy()
+        u = res.plan.u_pred[j]
         h = 0.1 / 400
         for _ in range(400):
             x = x + h * np.concatenate([k.dynamics(x[:3], u[1], 0.3), [u[0]]])
-        np.testing.assert_allclose(res.x_pred[j + 1], x, atol=1e-3)  # one RK4 step per interval
+        np.testing.assert_allclose(res.plan.x_pred[j + 1], x, atol=1e-3)  # one RK4 step per interval
 
 
 @pytest.mark.parametrize(
@@ -205,7 +205,7 @@ def test_multi_start_never_worse_than_single_guesses():
             c.reset()
             r = c.step(q)
             if r.success:
-                assert best.cost <= r.cost + 1e-6
+                assert best.plan.cost <= r.plan.cost + 1e-6
     with pytest.raises(k.ConfigurationError, match="cold_start must be a non-empty tuple"):
         k.MPFCConfig(cold_start=("guess",))
 
@@ -226,7 +226,7 @@ def test_built_once_parameters_change_the_solution():
         c.reset()
         r = c.step(q, **kwargs)
         assert r.success
-        sols.append(r.x_pred)
+        sols.append(r.plan.x_pred)
     assert c.backend is backend
     for other in sols[1:]:
         assert np.max(np.abs(other - sols[0])) > 1e-3

@@ -75,7 +75,7 @@ def test_predicted_state_is_the_true_state_when_the_command_takes_effect(d):
     assert n == 60
     worst_q = worst_tau = 0.0
     for i in range(n - d):
-        x = steps[i].x_pred[0]
+        x = steps[i].plan.x_pred[0]
         dq = x[:3] - res.q[i + d]
         dq[2] = wrap_angle(float(dq[2]))
         worst_q = max(worst_q, float(np.max(np.abs(dq))))
@@ -94,10 +94,10 @@ def test_zero_delay_is_the_controller_without_compensation():
     np.testing.assert_array_equal(res.q, res0.q)
     for a, b in zip(steps, steps0, strict=True):
         np.testing.assert_array_equal(a.u, b.u)
-        np.testing.assert_array_equal(a.x_pred, b.x_pred)
+        np.testing.assert_array_equal(a.plan.x_pred, b.plan.x_pred)
         assert a.tau == b.tau and a.tau_rate is None and b.tau_rate is None
     for i in range(len(steps) - 1):  # the plan starts at the measurement, tau moves with the command
-        x = steps[i].x_pred[0]
+        x = steps[i].plan.x_pred[0]
         np.testing.assert_allclose(x[:2], res.q[i, :2], atol=1e-9)
         assert abs(wrap_angle(float(x[2] - res.q[i, 2]))) < 1e-9 and abs(float(x[3]) - steps[i].tau) < 1e-9
         assert steps[i + 1].tau == steps[i].tau + SCENARIO.config.dt * float(steps[i].u[0])

@@ -101,7 +101,7 @@ def test_reset_forgets_the_back_end_state(ctrl: k.MPFController) -> None:
     _safe(after, ctrl.config)
     assert (after.success, after.status, after.fallback) == (fresh.success, fresh.status, fresh.fallback)
     np.testing.assert_array_equal(after.u, fresh.u)
-    np.testing.assert_array_equal(after.x_pred, fresh.x_pred)
+    np.testing.assert_array_equal(after.plan.x_pred, fresh.plan.x_pred)
 
 
 # ------------------------------------------------------------------ fallback policy
@@ -164,7 +164,7 @@ def test_horizon_has_an_upper_bound() -> None:
         (lambda: k.lemniscate(kite="x"), "kite must be a kitempfc.KiteParameters"),
         (lambda: k.MPFController(PATH, kite="x"), "kite must be a kitempfc.KiteParameters"),
         (lambda: simulate(k.MPFController(PATH), [0.4, 0.3, 0.0], phases=[None]), r"phases\[0\] must be"),
-        (lambda: simulate(None, [0.4, 0.3, 0.0], [Phase("a", PATH, 1.0)]), "controller must be"),
+        (lambda: simulate(None, [0.4, 0.3, 0.0], [Phase("a", PATH, 1.0)]), "controller must implement"),
         (lambda: Phase("a", None, 1.0), "phase 'a' path must be a kitempfc.Path"),
         (lambda: Phase(None, PATH, 1.0), "phase name must be a str"),
         (lambda: GaussianNoiseSensor(sigma_q=None), "sigma_q must be one number or three"),

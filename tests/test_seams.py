@@ -281,9 +281,11 @@ def test_bad_components_are_refused(make, match: str) -> None:
 
 def test_bad_simulator_arguments_are_refused(ctrl: k.MPFController) -> None:
     ph = [k.Phase("fly", PATH, 1.0)]
-    with pytest.raises(ConfigurationError, match=r"config\.dt = 0\.1 s must be a whole multiple of .* dt = 0\.03 s"):
+    with pytest.raises(
+        ConfigurationError, match=r"controller\.dt = 0\.1 s must be a whole multiple of .* dt = 0\.03 s"
+    ):
         k.simulate(ctrl, Q0, ph, dt=0.03)
-    with pytest.raises(ConfigurationError, match=r"dt = 0\.2 s \(ratio 0\.5\); allowed: dt = config\.dt / m"):
+    with pytest.raises(ConfigurationError, match=r"dt = 0\.2 s \(ratio 0\.5\); allowed: dt = controller\.dt / m"):
         k.simulate(ctrl, Q0, ph, dt=0.2)
     with pytest.raises(ConfigurationError, match=r"simulator step dt must be > 0 \(in s\), got -0\.1"):
         k.simulate(ctrl, Q0, ph, dt=-0.1)

@@ -80,20 +80,20 @@ def test_steering_model_validation(field, bad, match):
         SteeringModel(**{field: bad})
 
 
-def test_config_takes_only_a_steering_model():
-    with pytest.raises(ConfigurationError, match="steering must be a kitempfc SteeringModel"):
-        k.MPFCConfig(steering="V3")  # type: ignore[arg-type]
-    cfg = k.MPFCConfig(steering=SteeringModel())
+def test_config_takes_only_a_prediction_model():
+    with pytest.raises(ConfigurationError, match="model must be a kitempfc PredictionModel"):
+        k.MPFCConfig(model="V3")  # type: ignore[arg-type]
+    cfg = k.MPFCConfig(model=SteeringModel())
     assert cfg.nx == 5 and k.MPFCConfig().nx == 4
-    assert hash(cfg) == hash(k.MPFCConfig(steering=SteeringModel()))
+    assert hash(cfg) == hash(k.MPFCConfig(model=SteeringModel()))
 
 
 def test_transcription_sizes_and_the_turn_rate_law():
     model = SteeringModel()
-    ocp = k.OCP(k.MPFCConfig(horizon=6, steering=model), PATH.family)
+    ocp = k.OCP(k.MPFCConfig(horizon=6, model=model), PATH.family)
     assert (ocp.nx, ocp.nu) == (5, 2)
     assert ocp.n_w == 7 * 6 + 5
-    assert ocp.layout.x0 == slice(0, 5) and ocp.layout.steering_prev is None
+    assert ocp.layout.x0 == slice(0, 5) and "steering_prev" not in ocp.layout.model
     np.testing.assert_array_equal(ocp.ubw[ocp.u_index[:, 1]], 0.35)
     x = np.array([0.6, 0.2, 1.1, 0.3, 0.1])
     p = ocp.parameters(x, np.array([10.0, 1.0]), 5.0, 120.0, 0.5, 0.0, PATH.parameter_vector)
@@ -115,36 +115,36 @@ def test_transcription_sizes_and_the_turn_rate_law():
 
 
 def test_controller_commands_set_steering_in_bounds():
-    cfg = k.MPFCConfig(steering=SteeringModel())
+    cfg = k.MPFCConfig(model=SteeringModel())
     ctrl = k.MPFController(PATH, config=cfg, solver=FAST)
     assert ctrl.command_kind is InputKind.STEERING
     assert k.MPFController(PATH, solver=FAST).command_kind is InputKind.HEADING_RATE
     res = ctrl.step(Q0)
     assert res.success
-    assert res.x_pred.shape == (11, 5) and res.u_pred.shape == (10, 2)
-    assert np.all(np.abs(res.u_pred[:, 1]) <= 0.35 + 1e-6)
-    assert res.x_pred[0, 4] == pytest.approx(0.0, abs=1e-12)  # the actual steering estimate starts at 0
+    assert res.plan.x_pred.shape == (11, 5) and res.plan.u_pred.shape == (10, 2)
+    assert np.all(np.abs(res.plan.u_pred[:, 1]) <= 0.35 + 1e-6)
+    assert res.plan.x_pred[0, 4] == pytest.approx(0.0, abs=1e-12)  # the actual steering estimate starts at 0
     # its own estimate moves with the command through the lag
     res2 = ctrl.step(Q0)
-    assert res2.x_pred[0, 4] == pytest.approx(SteeringModel().lag_factor(0.1) * res.u[1], abs=1e-3)
+    assert res2.plan.x_pred[0, 4] == pytest.approx(SteeringModel().lag_factor(0.1) * res.u[1], abs=1e-3)
     # a measured steering replaces the estimate
     res3 = ctrl.step(Q0, steering=0.2)
-    assert res3.x_pred[0, 4] == pytest.approx(0.2, abs=1e-12)
+    assert res3.plan.x_pred[0, 4] == pytest.approx(0.2, abs=1e-12)
     with pytest.raises(ConfigurationError, match="steering"):
         ctrl.step(Q0, steering=math.nan)
-    with pytest.raises(ConfigurationError, match="only used with the steering prediction model"):
+    with pytest.raises(ConfigurationError, match="only used by a prediction model with the actual steering"):
         k.MPFController(PATH, solver=FAST).step(Q0, steering=0.1)
 
 
 def test_rate_bound_on_the_set_steering():
     model = SteeringModel(rate_max=2.0)  # 0.2 a sample
-    ctrl = k.MPFController(PATH, config=k.MPFCConfig(steering=model), solver=FAST)
+    ctrl = k.MPFController(PATH, config=k.MPFCConfig(model=model), solver=FAST)
     assert ctrl.ocp.stage_rows == {"steering-rate": ctrl.ocp.n_g - 10}
     last = 0.0
     for _ in range(4):
         res = ctrl.step(Q0)
         assert res.success
-        steps = np.diff(np.concatenate([[last], res.u_pred[:, 1]]))
+        steps = np.diff(np.concatenate([[last], res.plan.u_pred[:, 1]]))
         assert np.all(np.abs(steps) <= 0.2 + 1e-6)
         if last == 0.0:
             assert res.u[1] == pytest.approx(0.2, abs=1e-6)  # the bound binds: the kite wants to turn harder
@@ -153,7 +153,7 @@ def test_rate_bound_on_the_set_steering():
 
 
 def test_simulator_refuses_a_heading_rate_plant():
-    ctrl = k.MPFController(PATH, config=k.MPFCConfig(steering=SteeringModel()), solver=FAST)
+    ctrl = k.MPFController(PATH, config=k.MPFCConfig(model=SteeringModel()), solver=FAST)
     with pytest.raises(ConfigurationError, match="set steering"):
         k.simulate(ctrl, Q0, [k.Phase("fly", PATH, 1.0)])
 
@@ -169,7 +169,7 @@ def _closed_loop(config, delay_steps, duration=40.0):
 
 @pytest.mark.slow
 def test_closed_loop_with_one_second_dead_time():
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, steering=SteeringModel(bias_time_constant=5.0))
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=SteeringModel(bias_time_constant=5.0))
     run, m = _closed_loop(cfg, delay_steps=5)
     assert m.failures == 0
     assert m.converge_time < 5.0
@@ -183,7 +183,7 @@ def test_closed_loop_with_one_second_dead_time():
 
 def test_sqp_rti_and_ipopt_agree_on_the_steering_model():
     # interpreted (no compilation): the same functions the compiled back ends load
-    cfg = k.MPFCConfig(steering=SteeringModel(), tau_speed_bound=4.0)
+    cfg = k.MPFCConfig(model=SteeringModel(), tau_speed_bound=4.0)
     kite = k.KiteParameters(tether_length=200.0)
     q = PATH.reference(1.0) + np.array([0.005, 0.0, 0.0])
     solvers = {
@@ -201,17 +201,17 @@ def test_sqp_rti_and_ipopt_agree_on_the_steering_model():
         first[name] = results[0]
     np.testing.assert_allclose(first["sqp"].u, first["ipopt"].u, atol=1e-4)
     np.testing.assert_allclose(first["rti"].u, first["ipopt"].u, atol=1e-4)
-    np.testing.assert_allclose(first["sqp"].x_pred, first["ipopt"].x_pred, atol=1e-4)
+    np.testing.assert_allclose(first["sqp"].plan.x_pred, first["ipopt"].plan.x_pred, atol=1e-4)
     assert 0.0 < abs(float(first["ipopt"].u[1])) < 0.35  # unsaturated
 
 
 def test_turn_rate_bias_estimate_follows_the_heading_residual():
     model = SteeringModel(bias_time_constant=2.0)
-    ctrl = k.MPFController(PATH, config=k.MPFCConfig(steering=model), solver=FAST)
+    ctrl = k.MPFController(PATH, config=k.MPFCConfig(model=model), solver=FAST)
     lay = ctrl.ocp.layout
-    assert lay.turn_bias == lay.size - 1
+    assert lay.model["turn_bias"] == lay.size - 1
     first = ctrl.step(Q0)
-    assert ctrl.turn_bias == 0.0
+    assert ctrl.model_parameters["turn_bias"] == 0.0
     # the heading the model predicts for the next sample, with the command the kite received
     x = np.array([*Q0, first.tau, 0.0])
     p = ctrl.ocp.parameters(x, np.array([10.0, 0.0]), 5.0, 100.0, 0.0, 0.0, PATH.parameter_vector)
@@ -219,20 +219,20 @@ def test_turn_rate_bias_estimate_follows_the_heading_residual():
     q = [float(expected[0]), float(expected[1]), float(expected[2]) + 0.01]  # turned 0.01 rad more
     second = ctrl.step(q)
     alpha = -math.expm1(-0.1 / 2.0)
-    assert ctrl.turn_bias == pytest.approx(alpha * 0.01 / 0.1, rel=1e-9)
+    assert ctrl.model_parameters["turn_bias"] == pytest.approx(alpha * 0.01 / 0.1, rel=1e-9)
     assert second.success
     ctrl.reset()
-    assert ctrl.turn_bias == 0.0
+    assert ctrl.model_parameters["turn_bias"] == 0.0
     # without the option the bias stays 0
-    plain = k.MPFController(PATH, config=k.MPFCConfig(steering=SteeringModel()), solver=FAST)
+    plain = k.MPFController(PATH, config=k.MPFCConfig(model=SteeringModel()), solver=FAST)
     plain.step(Q0)
     plain.step(q)
-    assert plain.turn_bias == 0.0
+    assert plain.model_parameters["turn_bias"] == 0.0
 
 
 def test_kinematic_airspeed_is_the_apparent_wind_of_the_model():
     model = SteeringModel(airspeed=AirspeedModel.KINEMATIC)
-    ocp = k.OCP(k.MPFCConfig(horizon=4, steering=model), PATH.family)
+    ocp = k.OCP(k.MPFCConfig(horizon=4, model=model), PATH.family)
     x = np.array([0.6, 0.2, 1.1, 0.3, 0.1])
     wind, E, L, z = np.array([10.0, 1.0]), 5.0, 120.0, 0.5
     p = ocp.parameters(x, wind, E, L, z, 0.0, PATH.parameter_vector)
@@ -254,7 +254,7 @@ def test_closed_loop_on_the_library_steering_plant():
     actuator = steering.SteeringActuatorParameters(dead_time=1.0, time_constant=0.2, rate_limit=math.inf)
     plant = steering.SteeringKitePlant(steering.SteeringKiteParameters(glide_ratio=5.0, actuator=actuator))
     model = SteeringModel(airspeed=AirspeedModel.KINEMATIC)
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, steering=model)
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=model)
     ctrl = k.MPFController(PATH, k.KiteParameters(tether_length=200.0), cfg)
     run = k.simulate(ctrl, Q0, [k.Phase("fly", PATH, 40.0)], plant=plant)
     m = k.compute_metrics(run)

@@ -62,7 +62,7 @@ def test_every_planned_rate_respects_the_bound():
     s0 = k.speed(Q0, _wind(60.0), ctrl.kite.glide_ratio, ctrl.kite.tether_length)
     bound = ctrl.tau_rate_bound(s0)
     assert res.success
-    assert np.all(res.u_pred[:, 0] <= bound + 1e-7)
+    assert np.all(res.plan.u_pred[:, 0] <= bound + 1e-7)
     assert 0.0 < bound < 5.0
 
 
@@ -108,4 +108,4 @@ def test_rti_and_ipopt_solve_with_the_bound():
         for _ in range(3):
             res = ctrl.step(Q0, wind=_wind(0.0))
             assert res.success
-            assert np.all(res.u_pred[:, 0] <= ctrl.tau_rate_bound(s0) + 1e-6)
+            assert np.all(res.plan.u_pred[:, 0] <= ctrl.tau_rate_bound(s0) + 1e-6)

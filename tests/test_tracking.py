@@ -68,8 +68,8 @@ def test_reference_point_advances_exactly_at_omega_ref() -> None:
     assert run.success.all() and np.all(np.abs(run.u[:, 1]) <= 20.0)
     # the plan's virtual-point input is pinned by its bounds
     res = ctrl.step(run.q[-1])
-    assert res.u_pred[:, 0] == pytest.approx(np.full(10, omega), abs=1e-9)
-    assert np.diff(res.x_pred[:, 3]) == pytest.approx(np.full(10, 0.1 * omega), abs=1e-9)
+    assert res.plan.u_pred[:, 0] == pytest.approx(np.full(10, omega), abs=1e-9)
+    assert np.diff(res.plan.x_pred[:, 3]) == pytest.approx(np.full(10, 0.1 * omega), abs=1e-9)
 
 
 def test_given_rate_reset_and_path_switch() -> None:
@@ -167,7 +167,7 @@ def test_nominal_flight_settles_on_a_bounded_orbit(sqp_tracking: TrackingControl
     assert _rms(pos, last) < 1.2 * _rms(pos, lap2)  # no drift from lap to lap
     assert pos[0] > 0.2 and pos[run.t >= 2.0].max() < 0.1  # from 0.25 rad off to the orbit within 2 s
     res = sqp_tracking.step(run.q[-1])  # the compiled SQP honours the pinned rate too
-    assert res.success and res.u_pred[:, 0] == pytest.approx(np.full(10, sqp_tracking.omega_ref), abs=1e-9)
+    assert res.success and res.plan.u_pred[:, 0] == pytest.approx(np.full(10, sqp_tracking.omega_ref), abs=1e-9)
 
 
 @pytest.mark.slow

@@ -118,11 +118,11 @@ def test_prediction_is_mapped_back_and_the_heading_unchanged():
     res = wrapped.step(q, wind=_wind(40.0))
     ref = plain.step([0.7, 0.1, 1.2], wind=(10.0, 0.0))
     assert wrapped.wind_direction == pytest.approx(psi)
-    np.testing.assert_allclose(res.x_pred[:, 1] - psi, ref.x_pred[:, 1], atol=1e-9)
-    np.testing.assert_allclose(res.x_pred[:, [0, 2, 3]], ref.x_pred[:, [0, 2, 3]], atol=1e-9)
+    np.testing.assert_allclose(res.plan.x_pred[:, 1] - psi, ref.plan.x_pred[:, 1], atol=1e-9)
+    np.testing.assert_allclose(res.plan.x_pred[:, [0, 2, 3]], ref.plan.x_pred[:, [0, 2, 3]], atol=1e-9)
     np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
     np.testing.assert_allclose(res.error, ref.error, atol=1e-12)
-    assert res.x_pred[0, 1] == pytest.approx(q[1])
+    assert res.plan.x_pred[0, 1] == pytest.approx(q[1])
 
 
 def test_direction_filter_and_ground_frame():

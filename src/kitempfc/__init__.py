@@ -6,12 +6,12 @@ from .control.field_controller import FieldController
 from .control.guidance import GuidanceController, GuidanceOptions
 from .control.mpfc import MPFController
 from .control.tracking import TrackingController, TrackingOptions
-from .control.types import StepEvent, StepEventKind, StepResult
+from .control.types import ClosedLoopController, PlanDiagnostics, StepEvent, StepEventKind, StepResult
 from .control.wind_frame import PathFrame, WindFrameController, WindFrameOptions
 from .embedded.backend import CSolverOptions
 from .embedded.export import export_c
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
-from .ocp import OCP, MPFCConfig
+from .ocp import OCP, HeadingRateModel, MPFCConfig, PredictionModel
 from .ocp.steering import AirspeedModel, SteeringModel
 from .sim.components import (
     ActuatorChain,
@@ -54,6 +54,7 @@ __all__ = [
     "ActuatorChain",
     "AirspeedModel",
     "CSolverOptions",
+    "ClosedLoopController",
     "ConfigurationError",
     "ConstantWind",
     "ControllerVariant",
@@ -70,6 +71,7 @@ __all__ = [
     "GuidanceController",
     "GuidanceOptions",
     "GustyWind",
+    "HeadingRateModel",
     "IdealActuator",
     "InputKind",
     "IpoptOptions",
@@ -90,12 +92,14 @@ __all__ = [
     "PathFrame",
     "PerfectSensor",
     "Phase",
+    "PlanDiagnostics",
     "Plant",
     "PlantKind",
     "PlantState",
     "PointMassKitePlant",
     "PointMassParameters",
     "PowerLawProfile",
+    "PredictionModel",
     "RTIOptions",
     "RateLimitActuator",
     "RealisticSetup",

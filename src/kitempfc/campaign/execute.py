@@ -226,7 +226,7 @@ def execute_run(spec: CampaignSpec, run: PlannedRun) -> RunOutcome:
             values = crashed_metrics()
             error = str(exc)
         else:
-            u_max = float(getattr(b.controller.config, "u_gamma_max", math.inf))
+            u_max = float(b.controller.command_bound)
             values = run_metrics(res, u_gamma_max=u_max, tol=spec.tol, dwell=spec.dwell)
             if spec.series:
                 series = _series(res)

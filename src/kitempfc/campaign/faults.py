@@ -267,9 +267,19 @@ class SolverFaultController:
         self._k = 0
 
     @property
-    def config(self) -> Any:
-        """The wrapped controller's problem (``dt``, bounds)."""
-        return self.controller.config
+    def dt(self) -> float:
+        """The wrapped controller's sampling time [s]."""
+        return float(self.controller.dt)
+
+    @property
+    def command_kind(self) -> Any:
+        """The wrapped controller's command kind."""
+        return self.controller.command_kind
+
+    @property
+    def command_bound(self) -> float:
+        """The wrapped controller's command bound."""
+        return float(self.controller.command_bound)
 
     @property
     def kite(self) -> Any:
@@ -293,10 +303,6 @@ class SolverFaultController:
         if not limit:
             return self.controller.step(q, **kwargs)
         self.counts.solver += 1
-        main = self.controller.backend
         self.limited.reset()
-        self.controller.backend = self.limited
-        try:
+        with self.controller.solving_with(self.limited):
             return self.controller.step(q, **kwargs)
-        finally:
-            self.controller.backend = main

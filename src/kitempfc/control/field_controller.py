@@ -70,8 +70,9 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..system.model import KiteParameters, check_state, dynamics, wrap_angle
 from ..system.paths import Path, path_error
+from ..system.plants import InputKind
 from .field import FieldResult, convergence_field
-from .types import StepResult
+from .types import PlanDiagnostics, StepResult
 
 __all__ = ["FieldController", "FieldInput"]
 
@@ -165,6 +166,26 @@ class FieldController:
         self._tau: float | None = None
 
     # ------------------------------------------------------------ interface
+    @property
+    def dt(self) -> float:
+        """Sampling time [s] (``config.dt``)."""
+        return self.config.dt
+
+    @property
+    def command_kind(self) -> InputKind:
+        """The command is the heading rate ``u_gamma``."""
+        return InputKind.HEADING_RATE
+
+    @property
+    def command_bound(self) -> float:
+        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
     @property
     def path(self) -> Path:
         """The path currently followed."""
@@ -328,16 +349,18 @@ class FieldController:
             u=u,
             tau=tau0,
             error=e.copy(),
-            x_pred=np.array([[qv[0], qv[1], qv[2], tau0]]),
-            u_pred=u.reshape(1, 2).copy(),
             success=True,
             status=fi.mode,
             iterations=0,
             solve_time=elapsed,
-            cost=0.5 * float(np.sum(self._Qf * e * e)),
-            terminal_6d=c6d,
-            terminal_6e=c6e,
             fallback="",
+            plan=PlanDiagnostics(
+                x_pred=np.array([[qv[0], qv[1], qv[2], tau0]]),
+                u_pred=u.reshape(1, 2).copy(),
+                cost=0.5 * float(np.sum(self._Qf * e * e)),
+                terminal_6d=c6d,
+                terminal_6e=c6e,
+            ),
         )
 
     # ------------------------------------------------------------ internals

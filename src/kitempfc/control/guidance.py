@@ -71,6 +71,7 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..system.model import KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path, path_error
+from ..system.plants import InputKind
 from .types import StepResult
 
 __all__ = ["GuidanceController", "GuidanceInput", "GuidanceOptions", "great_circle_bearing"]
@@ -275,6 +276,26 @@ class GuidanceController:
 
     # ------------------------------------------------------------- interface
     @property
+    def dt(self) -> float:
+        """Sampling time [s] (``config.dt``)."""
+        return self.config.dt
+
+    @property
+    def command_kind(self) -> InputKind:
+        """The command is the heading rate ``u_gamma``."""
+        return InputKind.HEADING_RATE
+
+    @property
+    def command_bound(self) -> float:
+        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @property
     def path(self) -> Path:
         """The path currently followed."""
         return self._path
@@ -429,15 +450,10 @@ class GuidanceController:
             u=gi.u,
             tau=tau_c,
             error=e,
-            x_pred=np.array([[qv[0], qv[1], qv[2], tau_c]]),
-            u_pred=gi.u.reshape(1, 2).copy(),
             success=True,
             status=gi.mode,
             iterations=0,
             solve_time=elapsed,
-            cost=0.5 * float(np.sum(np.asarray(self.config.Q) * e * e)),
-            terminal_6d=math.nan,
-            terminal_6e=math.nan,
         )
 
     # ------------------------------------------------------------- internals

@@ -67,6 +67,7 @@ import dataclasses
 import math
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,12 +78,12 @@ from .. import _validate as v
 from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError, StateError
 from ..ocp import NU, OCP, MPFCConfig
-from ..ocp.steering import steering_for_turn_rate
-from ..solvers import BackendResult, RTIBackend, SolverOptions, SQPOptions, make_backend
+from ..ocp.models import StepInputs
+from ..solvers import Backend, BackendResult, SolverOptions, SQPOptions, make_backend
 from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
 from ..system.plants import InputKind
-from .types import FallbackPolicy, StepResult
+from .types import FallbackPolicy, PlanDiagnostics, StepResult
 from .warmstart import Plan, WarmStart
 
 __all__ = ["MPFController"]
@@ -190,29 +191,59 @@ class MPFController:
         self._f_terminal = BufferedFunction(self.ocp.f_terminal)
         self._f_error = BufferedFunction(self.ocp.f_error)
         self._f_discrete = BufferedFunction(self.ocp.f_discrete)
+        self._f_output = BufferedFunction(self.ocp.f_output)
+        self._output_is_state = self.config.model.output_is_state
         self._warm = WarmStart(self.ocp, self._f_discrete)
         self._x_index = self.ocp.x_index
         self._u_index = self.ocp.u_index
-        # RTI: when its prepared QP is valid, the back end ignores the guess, so none is built
-        self._rti = self.backend if isinstance(self.backend, RTIBackend) else None
         self.fallback_policy = fallback
         self._Qf = np.asarray(self.config.Q_f)
         self._tau: float | None = None
         self._plan: Plan | None = None
         self._cold_next = False  # after a solve that raised, start the next one cold
         self._delay = self.config.delay_samples
-        self._pending: deque[tuple[float, float]] | None = None  # the last d commands (u_tau, u_gamma)
-        self._steer = self.config.steering
-        self._delta: float | None = None  # steering model: estimate of the actual steering at the next step
-        self._last_command = 0.0  # steering model: the last delta_set commanded (its rate bound)
-        self._bias = 0.0  # steering model: estimated turn-rate bias [rad/s]
-        self._expected: float | None = None  # steering model: heading predicted for the next measurement
+        self._pending: deque[tuple[float, float]] | None = None  # the last d commands (u_tau, u_1)
+        self._tracker = self.config.model.tracker(self.config)  # the model's own state between steps
+        self._u_max = self.config.model.input_bound(self.config)
+        self._has_steering = "delta" in self.config.model.extra_states
         self._path_speed_max = self._checked_path_speed(path)
 
     @property
     def command_kind(self) -> InputKind:
-        """What ``u[1]`` is: the heading rate, or the set steering with the steering model."""
-        return InputKind.HEADING_RATE if self._steer is None else InputKind.STEERING
+        """What ``u[1]`` is: the prediction model's input (the heading rate, or the set steering)."""
+        return self.config.model.command_kind
+
+    @property
+    def dt(self) -> float:
+        """Sampling time [s] (``config.dt``)."""
+        return self.config.dt
+
+    @property
+    def command_bound(self) -> float:
+        """The bound of ``|u[1]|``: ``u_gamma_max`` [rad/s], or the steering model's ``delta_max`` [-]."""
+        return self._u_max
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The heading-rate bound [rad/s] paths are checked against (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @contextlib.contextmanager
+    def solving_with(self, backend: Backend) -> Iterator[None]:
+        """Solve the steps inside the ``with`` block with ``backend`` (a back end of this controller's OCP),
+        then return to the controller's own (e.g. a one-iteration back end on chosen steps)."""
+        own = self.backend
+        self.backend = backend
+        try:
+            yield
+        finally:
+            self.backend = own
+
+    @property
+    def model_parameters(self) -> dict[str, float]:
+        """The prediction model's NLP parameters the next step starts from (e.g. the steering model's
+        ``turn_bias`` [rad/s]); empty for the paper's model."""
+        return self._tracker.parameters()
 
     def _checked_path_speed(self, path: Path) -> float:
         """``max_tau |m(tau)|_S`` of ``path``; with ``tau_speed_bound``, refuses a bound the path cannot keep."""
@@ -285,10 +316,7 @@ class MPFController:
         self._tau = tau_value
         self._cold_next = False
         self._pending = None
-        self._delta = None
-        self._last_command = 0.0
-        self._bias = 0.0
-        self._expected = None
+        self._tracker.reset()
         self._reset_backend()
 
     def _reset_backend(self) -> None:
@@ -309,6 +337,7 @@ class MPFController:
         reel_rate: float = 0.0,
         speed_estimate: float | None = None,
         steering: float | None = None,
+        kite_speed: float | None = None,
     ) -> StepResult:
         """Compute the input for the measured kite state ``q``.
 
@@ -330,6 +359,10 @@ class MPFController:
             Steering model only: the measured actual steering ``delta`` [-]. By default the
             controller's own estimate: the lag of the model driven by the set steering it
             commanded (through the dead time), starting at 0 after a reset.
+        kite_speed : float, optional
+            Models with a speed state only (:class:`~kitempfc.ocp.dynamic_steering.DynamicSteeringModel`):
+            the measured (estimated) kite speed over the ground [m/s], > 0. By default the
+            speed the model predicted at the last step.
 
         Returns
         -------
@@ -339,18 +372,30 @@ class MPFController:
         if self._tau is None:
             self._tau = self.initial_tau(m.q)
         tau0 = self._tau
-        if self._steer is None:
-            if steering is not None:
+        measured_steering = math.nan
+        if steering is not None:
+            if not self._has_steering:
                 raise ConfigurationError(
-                    "steering (the measured actual steering) is only used with the steering prediction model "
-                    "(MPFCConfig(steering=SteeringModel(...))); this controller predicts with the heading rate"
+                    "steering (the measured actual steering) is only used by a prediction model with the actual "
+                    "steering as a state (MPFCConfig(model=SteeringModel(...))); this controller's model is "
+                    f"{type(self.config.model).__name__}"
                 )
-            xm = np.array([m.q[0], m.q[1], m.q[2], tau0])
-        else:
-            if steering is not None:
-                self._delta = v.finite("steering (actual steering delta)", steering)
-            self._update_bias(float(m.q[2]))
-            xm = np.array([m.q[0], m.q[1], m.q[2], tau0, 0.0 if self._delta is None else self._delta])
+            measured_steering = v.finite("steering (actual steering delta)", steering)
+        measured_speed = math.nan
+        if kite_speed is not None:
+            if "u" not in self.config.model.extra_states:
+                raise ConfigurationError(
+                    "kite_speed (the measured kite speed) is only used by a prediction model with the speed as a "
+                    "state (MPFCConfig(model=a model with a speed state)); this controller's model is "
+                    f"{type(self.config.model).__name__}"
+                )
+            measured_speed = v.positive("kite_speed", kite_speed, unit="m/s")
+        inputs = StepInputs(m.q, tau0, m.wind, m.L, m.z, m.s, steering=measured_steering, kite_speed=measured_speed)
+        xm = self._tracker.state(inputs)
+        s_model = self._tracker.angular_speed(xm, inputs)
+        if s_model is not None and speed_estimate is None:
+            m = dataclasses.replace(m, s=s_model)
+            inputs = dataclasses.replace(inputs, speed=s_model)
         p = self.ocp.parameters(
             xm,
             m.wind,
@@ -359,12 +404,11 @@ class MPFController:
             m.z,
             m.s,
             self._path.parameter_vector,
-            steering_prev=self._last_command,
-            turn_bias=self._bias,
+            model=self._tracker.parameters(),
         )
         x0, s_start = xm, m.s
         if self._delay:
-            x0, p, s_start = self._predict(xm, p, m, speed_estimate is None)
+            x0, p, s_start = self._predict(xm, p, inputs, speed_estimate is None)
         lay = self.ocp.layout
         if lay.tau_bound is not None:
             p[lay.tau_bound] = self.tau_rate_bound(s_start)
@@ -384,8 +428,10 @@ class MPFController:
             u = U[0].copy()
             self._plan = Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
         else:
-            q_start = m.q if not self._delay else x0[:3].copy()
-            u, fallback, note = self._fallback_input(q_start, float(x0[3]), m.wind, m.L, m.z, s_start)
+            q_start = m.q if not self._delay else self._output(x0, p)
+            u, fallback, note = self._fallback_input(
+                dataclasses.replace(inputs, q=q_start, tau=float(x0[3]), speed=s_start)
+            )
             if note:
                 status = f"{status}; {note}"
         u = self._clip(u)
@@ -401,59 +447,49 @@ class MPFController:
             pending.append(acting)
             acting = pending.popleft()
             rate = acting[0]
-        if self._steer is not None:
-            self._last_command = float(u[1])
-            self._delta = self._next_steering(xm, acting, p)
+        self._tracker.commanded(xm, float(u[1]), acting, self._advance_with(p))
         tau_next = tau0 + self.config.dt * (float(u[0]) if rate is None else rate)
         self._tau = tau_next if math.isfinite(tau_next) else tau0
         return StepResult(
             u=u,
             tau=tau0,
             error=e0,
-            x_pred=X,
-            u_pred=U,
             success=success,
             status=status,
             iterations=sol.iterations,
             solve_time=solve_time,
-            cost=sol.cost,
-            terminal_6d=c6d,
-            terminal_6e=c6e,
             fallback=fallback,
             tau_rate=rate,
+            plan=PlanDiagnostics(X, U, sol.cost, c6d, c6e),
         )
 
-    def _next_steering(self, xm: NDArray[np.float64], acting: tuple[float, float], p: NDArray[np.float64]) -> float:
-        """The actual steering one sample on, by the prediction model, with the set steering the kite receives."""
+    def _output(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The kite state ``(theta, phi, gamma)`` of the augmented state ``x`` (the model's output)."""
+        if self._output_is_state:
+            return x[:3].copy()
+        fo = self._f_output
+        fo.inputs[0][:] = x
+        fo.inputs[1][:] = p
+        fo.eval()
+        q = fo.outputs[0].copy()
+        q[2] = wrap_angle(float(q[2]))
+        return q
+
+    def _advance_with(self, p: NDArray[np.float64]) -> Any:
+        """The model's one-sample map ``(x, u) -> x_next`` with the parameters ``p`` (for the model's tracker)."""
         fd = self._f_discrete
-        fd.inputs[0][:] = xm
-        fd.inputs[1][:] = acting
-        fd.inputs[2][:] = p
-        fd.eval()
-        out = fd.outputs[0]
-        gamma = float(out[2])
-        self._expected = gamma if math.isfinite(gamma) else None
-        delta = float(out[4])
-        return delta if math.isfinite(delta) else float(xm[4])
 
-    def _update_bias(self, gamma: float) -> None:
-        """Steering model: move the turn-rate bias towards the heading residual of the last prediction."""
-        steer = self._steer
-        if steer is None or steer.bias_time_constant is None or self._expected is None:
-            return
-        dt = self.config.dt
-        residual = wrap_angle(gamma - self._expected) / dt
-        bias = self._bias - math.expm1(-dt / steer.bias_time_constant) * residual
-        if math.isfinite(bias):
-            self._bias = bias
+        def advance(x: NDArray[np.float64], u: tuple[float, float]) -> NDArray[np.float64]:
+            fd.inputs[0][:] = x
+            fd.inputs[1][:] = u
+            fd.inputs[2][:] = p
+            fd.eval()
+            return fd.outputs[0]
 
-    @property
-    def turn_bias(self) -> float:
-        """Steering model: the estimated turn-rate bias [rad/s] (0 without ``bias_time_constant``)."""
-        return self._bias
+        return advance
 
     def _predict(
-        self, xm: NDArray[np.float64], p: NDArray[np.float64], m: _Measurement, own_speed: bool
+        self, xm: NDArray[np.float64], p: NDArray[np.float64], m: StepInputs, own_speed: bool
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """The state when the next command takes effect: ``xm`` propagated through the pending inputs.
 
@@ -463,7 +499,7 @@ class MPFController:
         """
         pending = self._pending
         if pending is None:
-            start = (self._nominal_rate(float(xm[3]), m.s), 0.0)  # straight flight, or zero set steering
+            start = (self._nominal_rate(float(xm[3]), m.speed), self._tracker.initial_command())
             pending = self._pending = deque([start] * self._delay)
         fd = self._f_discrete
         fin = fd.inputs
@@ -475,10 +511,15 @@ class MPFController:
             fd.eval()
             x = fd.outputs[0].copy()
         x[2] = wrap_angle(float(x[2]))
-        s = m.s
+        s = m.speed
         th, ph = float(x[0]), float(x[1])
         if own_speed and 0.0 <= th < THETA_MAX and abs(ph) < PHI_MAX and math.isfinite(float(x[2])):
-            s = speed((th, ph, float(x[2])), (float(m.wind[0]), float(m.wind[1])), self.kite.glide_ratio, m.L, m.z)
+            own = self._tracker.angular_speed(x, m)
+            if own is not None:
+                s = own
+            else:
+                wind = (float(m.wind[0]), float(m.wind[1]))
+                s = speed((th, ph, float(x[2])), wind, self.kite.glide_ratio, m.tether_length, m.reel_rate)
         lay = self.ocp.layout
         p = p.copy()
         p[lay.x0] = x
@@ -541,8 +582,9 @@ class MPFController:
                 "sampled speed": p[lay.sampled_speed],
                 "path parameters": p[lay.path],
             }
-            extra = {"tau bound": lay.tau_bound, "last set steering": lay.steering_prev, "turn bias": lay.turn_bias}
-            parts.update({n: p[i : i + 1] for n, i in extra.items() if i is not None})
+            if lay.tau_bound is not None:
+                parts["tau bound"] = p[lay.tau_bound : lay.tau_bound + 1]
+            parts.update({n.replace("_", " "): p[i : i + 1] for n, i in lay.model.items()})
             bad = ", ".join(
                 f"{n} = {np.round(val, 6).tolist()}" for n, val in parts.items() if not np.isfinite(val).all()
             )
@@ -565,10 +607,9 @@ class MPFController:
         if self._cold_next or not (self.config.warm_start and plan is not None):
             self._cold_next = False
             return self._multi_start(x0, p, s0)
-        rti = self._rti
-        if rti is not None and plan.w is not None and rti.ready(p):
-            # the real-time iteration uses its own prepared (shifted) iterate and ignores the guess
-            return rti.solve(plan.w, p, plan.lam_x, plan.lam_g)
+        if plan.w is not None and not self.backend.uses_guess(p):
+            # e.g. the real-time iteration with a prepared QP: it solves from its own iterate
+            return self.backend.solve(plan.w, p, plan.lam_x, plan.lam_g)
         guess = self._warm.shifted(plan, x0, p)
         return self.backend.solve(guess.w, p, guess.lam_x, guess.lam_g)
 
@@ -591,7 +632,7 @@ class MPFController:
         a, b = float(out[0]), float(out[1])  # scalar math: cheaper than numpy on two numbers
         if not (math.isfinite(a) and math.isfinite(b)):
             raise StateError(f"internal error: non-finite input {out} would reach the actuator")
-        gmax = cfg.u_gamma_max if self._steer is None else self._steer.delta_max
+        gmax = self._u_max
         return np.array([min(max(a, 0.0), cfg.u_tau_max), min(max(b, -gmax), gmax)])
 
     def _nominal_rate(self, tau: float, s: float) -> float:
@@ -603,31 +644,28 @@ class MPFController:
             rate = min(rate, self.tau_rate_bound(s))
         return rate if math.isfinite(rate) else 0.0
 
-    def _policy_input(
-        self, q: NDArray[np.float64], tau0: float, wind: NDArray[np.float64], L: float, z: float
-    ) -> tuple[NDArray[np.float64] | None, str, str]:
+    def _policy_input(self, inputs: StepInputs) -> tuple[NDArray[np.float64] | None, str, str]:
         """The explicit policy's input, its name and, if it gave none, why (``(None, name, note)``)."""
         policy = self.fallback_policy
         name = str(getattr(policy, "name", "policy"))
+        q, wind, L, z = inputs.q, inputs.wind, inputs.tether_length, inputs.reel_rate
         try:
-            raw = policy(q.copy(), tau0, path=self._path, wind=wind.copy(), tether_length=L, reel_rate=z)  # type: ignore[misc]
+            raw = policy(q.copy(), inputs.tau, path=self._path, wind=wind.copy(), tether_length=L, reel_rate=z)  # type: ignore[misc]
             u = np.asarray(raw, dtype=float).reshape(-1)
         except Exception as exc:  # a failing policy must not end the step: the chain goes on
             return None, name, f"fallback policy {name!r} raised {_brief(exc)}"
         if u.size != NU or not np.all(np.isfinite(u)):
             return None, name, f"fallback policy {name!r} returned {raw!r}, not two finite numbers"
-        if self._steer is not None:  # the policy's heading rate, through the turn-rate law at the state
-            s = speed(q, wind, self.kite.glide_ratio, L, z)
-            u = np.array([u[0], steering_for_turn_rate(self._steer, q, float(u[1]), s, L)])
+        if self.command_kind is not InputKind.HEADING_RATE:  # the policy's heading rate, as the model's command
+            at_q = dataclasses.replace(inputs, speed=speed(q, wind, self.kite.glide_ratio, L, z))
+            u = np.array([u[0], self._tracker.from_heading_rate(float(u[1]), at_q)])
         return u, name, ""
 
-    def _fallback_input(
-        self, q: NDArray[np.float64], tau0: float, wind: NDArray[np.float64], L: float, z: float, s0: float
-    ) -> tuple[NDArray[np.float64], str, str]:
+    def _fallback_input(self, inputs: StepInputs) -> tuple[NDArray[np.float64], str, str]:
         """The fallback chain: policy, shifted plan, nominal rate; returns ``(u, fallback, note)``."""
         note = ""
         if self.fallback_policy is not None:
-            u, name, note = self._policy_input(q, tau0, wind, L, z)
+            u, name, note = self._policy_input(inputs)
             if u is not None:
                 self._plan = None  # the old plan no longer matches the applied input
                 return u, name, ""
@@ -635,10 +673,8 @@ class MPFController:
         if plan is not None and plan.age + 1 < plan.U.shape[0]:
             plan.age += 1
             return plan.U[plan.age].copy(), "shifted-plan", note
-        straight = 0.0
-        if self._steer is not None:
-            straight = steering_for_turn_rate(self._steer, q, 0.0, s0, L)
-        return np.array([self._nominal_rate(tau0, s0), straight]), "nominal-rate", note
+        straight = self._tracker.straight(inputs)
+        return np.array([self._nominal_rate(inputs.tau, inputs.speed), straight]), "nominal-rate", note
 
     def _multi_start(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Solve from every configured cold-start guess; keep the converged one of least cost."""

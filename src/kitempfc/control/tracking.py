@@ -67,7 +67,8 @@ from ..ocp import OCP, MPFCConfig
 from ..solvers import Backend, BackendResult, IpoptOptions, SQPOptions, make_backend
 from ..system.model import KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
-from .types import StepResult
+from ..system.plants import InputKind
+from .types import PlanDiagnostics, StepResult
 from .warmstart import Plan, WarmStart
 
 __all__ = ["ReferenceRate", "TrackingController", "TrackingOptions", "reference_rate"]
@@ -281,6 +282,26 @@ class TrackingController:
 
     # ------------------------------------------------------------- interface
     @property
+    def dt(self) -> float:
+        """Sampling time [s] (``config.dt``)."""
+        return self.config.dt
+
+    @property
+    def command_kind(self) -> InputKind:
+        """The command is the heading rate ``u_gamma``."""
+        return InputKind.HEADING_RATE
+
+    @property
+    def command_bound(self) -> float:
+        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
+        return self.config.u_gamma_max
+
+    @property
     def path(self) -> Path:
         """The path currently tracked."""
         return self._path
@@ -393,16 +414,12 @@ class TrackingController:
             u=np.array([omega, u_gamma]),
             tau=tau_k,
             error=e0,
-            x_pred=X,
-            u_pred=U,
             success=success,
             status=status,
             iterations=sol.iterations,
             solve_time=solve_time,
-            cost=sol.cost,
-            terminal_6d=math.nan,
-            terminal_6e=math.nan,
             fallback=fallback,
+            plan=PlanDiagnostics(X, U, sol.cost),
         )
 
     # ------------------------------------------------------------- internals

@@ -1,18 +1,28 @@
-"""Types shared by the controllers and the simulator: step results and the controller protocol."""
+"""Types shared by the controllers and the simulator: step results and the controller contract."""
 
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..system.model import KiteParameters
 from ..system.paths import Path
+from ..system.plants import InputKind
 
-__all__ = ["ClosedLoopController", "FallbackPolicy", "StepEvent", "StepEventKind", "StepResult"]
+__all__ = [
+    "ClosedLoopController",
+    "FallbackPolicy",
+    "PathFollowingController",
+    "PlanDiagnostics",
+    "StepEvent",
+    "StepEventKind",
+    "StepResult",
+]
 
 
 class StepEventKind(enum.Enum):
@@ -37,68 +47,82 @@ class StepEvent:
 
 
 @dataclass(frozen=True)
+class PlanDiagnostics:
+    """What a predictive controller's step planned (the optional part of a :class:`StepResult`).
+
+    Attributes
+    ----------
+    x_pred : ndarray, shape (N+1, nx)
+        Predicted augmented state of the returned NLP iterate: ``(theta, phi, gamma, tau)`` and
+        the prediction model's further states (:attr:`kitempfc.ocp.PredictionModel.state_names`).
+        The plan starts (``x_pred[0]``) from the state predicted for the time the command takes
+        effect, ``dead_time`` after the measurement; without dead time that is the measured state
+        and ``tau``.
+    u_pred : ndarray, shape (N, 2)
+        Predicted inputs of the returned NLP iterate.
+    cost : float
+        Objective value of the returned iterate.
+    terminal_6d : float
+        Value of the left-hand side of (6d) (``<= 0`` when satisfied; NaN if not evaluated).
+    terminal_6e : float
+        Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied; NaN if not evaluated).
+    """
+
+    x_pred: NDArray[np.float64]
+    u_pred: NDArray[np.float64]
+    cost: float
+    terminal_6d: float = math.nan
+    terminal_6e: float = math.nan
+
+
+@dataclass(frozen=True)
 class StepResult:
-    """Outcome of one MPFC step.
+    """Outcome of one controller step: the command and how it was found.
 
     Attributes
     ----------
     u : ndarray, shape (2,)
-        The command ``(u_tau [1/s], u_gamma [rad/s])`` (with the steering prediction model
-        ``(u_tau [1/s], delta_set [-])``), the first input of the plan; always
-        finite and in bounds. With a dead time ``MPFCConfig.input_delay = d * dt`` it takes
-        effect ``d`` samples later (``d = 0``: at once).
+        The command ``(u_tau [1/s], u_1)``: ``u_1`` is what the controller's
+        :attr:`~ClosedLoopController.command_kind` says (the heading rate ``u_gamma`` [rad/s]
+        or the set steering ``delta_set`` [-]); always finite and in bounds. With a dead time
+        it takes effect that long after the measurement.
     tau : float
         Virtual-point parameter at the start of the step (the measurement time).
     error : ndarray, shape (3,)
         Path error ``e = q - q_ref(tau)`` of the measured state at the start of the step (heading wrapped).
-    x_pred : ndarray, shape (N+1, nx)
-        Predicted ``(theta, phi, gamma, tau)`` of the returned NLP iterate (with the steering
-        model also the actual steering ``delta``, ``nx = 5``). The plan starts
-        (``x_pred[0]``) from the state predicted for the time the command takes effect,
-        ``input_delay`` after the measurement; without dead time that is the measured state
-        and ``tau``.
-    u_pred : ndarray, shape (N, 2)
-        Predicted inputs of the returned NLP iterate.
     success : bool
-        Whether the solver reported convergence.
+        Whether the controller's computation succeeded (the solver reported convergence).
     status : str
-        Solver return status (e.g. ``"Solve_Succeeded"``).
+        Solver or law status (e.g. ``"Solve_Succeeded"``).
     iterations : int
-        Solver iterations.
+        Solver iterations (0 for explicit laws).
     solve_time : float
-        Wall time of the solver call [s].
-    cost : float
-        Objective value of the returned iterate.
-    terminal_6d : float
-        Value of the left-hand side of (6d) (``<= 0`` when satisfied).
-    terminal_6e : float
-        Value of ``e_N^T Q_f m(tau_N)`` (``>= 0`` when satisfied).
+        Wall time of the computation [s].
     fallback : str
-        ``""`` if the NLP solution was applied, else the fallback used.
+        ``""`` if the computed command was applied, else the fallback used.
     tau_rate : float, optional
         Rate [1/s] at which the virtual point moves from ``tau`` over the step; ``None``
         means ``u[0]`` (no dead time). With a dead time it is the ``u_tau`` commanded
-        ``d`` samples earlier, the partner of the ``u_gamma`` the kite now receives.
+        that long earlier, the partner of the steering the kite now receives.
     events : tuple of StepEvent
-        What happened beside the solve (e.g. the path became inadmissible in the wind and a
-        fallback path is flown, :mod:`kitempfc.control.wind_frame`); empty by default.
+        What happened beside the computation (e.g. the path became inadmissible in the wind
+        and a fallback path is flown, :mod:`kitempfc.control.wind_frame`); empty by default.
+    plan : PlanDiagnostics or None
+        A predictive controller's plan (predictions, cost, terminal constraints); ``None``
+        for a controller without one.
     """
 
     u: NDArray[np.float64]
     tau: float
     error: NDArray[np.float64]
-    x_pred: NDArray[np.float64]
-    u_pred: NDArray[np.float64]
     success: bool
     status: str
     iterations: int
     solve_time: float
-    cost: float
-    terminal_6d: float
-    terminal_6e: float
     fallback: str = ""
     tau_rate: float | None = None
     events: tuple[StepEvent, ...] = ()
+    plan: PlanDiagnostics | None = None
 
 
 class FallbackPolicy(Protocol):
@@ -118,30 +142,38 @@ class FallbackPolicy(Protocol):
         ...
 
 
-class _HasDt(Protocol):
-    @property
-    def dt(self) -> float: ...
-
-
+@runtime_checkable
 class ClosedLoopController(Protocol):
-    """What :func:`simulate` needs from a controller.
+    """What :func:`~kitempfc.sim.simulate.simulate` needs from a controller: the controller contract.
 
-    :class:`~kitempfc.control.mpfc.MPFController` and
-    :class:`~kitempfc.control.field_controller.FieldController` implement it.
+    Every controller of the library implements it (the MPFC, the field controller, the tracking
+    and guidance baselines, the wind-frame and fault wrappers). Its timing is its own (``dt``),
+    and so is what its command means (``command_kind``); what a step planned, if anything, is in
+    :attr:`StepResult.plan`.
     """
 
     @property
-    def config(self) -> _HasDt:
-        """Options with the sampling time ``dt`` [s]."""
+    def dt(self) -> float:
+        """Sampling time [s] of the controller (> 0): the simulator calls :meth:`step` every ``dt``."""
+        ...
+
+    @property
+    def command_kind(self) -> InputKind:
+        """What ``StepResult.u[1]`` is: the heading rate or the set steering."""
+        ...
+
+    @property
+    def command_bound(self) -> float:
+        """The bound ``b`` of every command, ``|u[1]| <= b``, in the unit of :attr:`command_kind`."""
         ...
 
     @property
     def kite(self) -> KiteParameters:
-        """Kite parameters (glide ratio, tether length, turn-rate limit)."""
+        """The kite the controller assumes (glide ratio, tether length)."""
         ...
 
     def reset(self, tau: float | None = None) -> None:
-        """Forget internal state before a run."""
+        """Forget internal state before a run (optionally start the virtual point at ``tau``)."""
         ...
 
     def set_path(self, path: Path) -> None:
@@ -156,5 +188,21 @@ class ClosedLoopController(Protocol):
         tether_length: float | None = ...,
         reel_rate: float = ...,
     ) -> StepResult:
-        """Input for the measured state."""
+        """The command for the estimated state ``q = (theta, phi, gamma)`` [rad] and the given wind [m/s],
+        tether length [m] and reel rate [m/s]."""
+        ...
+
+
+@runtime_checkable
+class PathFollowingController(ClosedLoopController, Protocol):
+    """A controller whose path and turn-rate bound a wrapper can read (e.g. the wind-frame wrapper)."""
+
+    @property
+    def path(self) -> Path:
+        """The path followed now."""
+        ...
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The heading-rate bound [rad/s] the controller checks its paths against (Assumption 4)."""
         ...

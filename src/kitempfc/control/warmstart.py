@@ -121,25 +121,17 @@ class WarmStart:
     def cold(self, kind: str, x0: FloatArray, p: FloatArray, path: Path, u_nominal: float) -> FloatArray:
         """The cold-start guess ``kind`` (see the module docstring); ``u_nominal`` the nominal rate [1/s]."""
         ocp = self.ocp
-        N, dt, gmax = ocp.config.horizon, ocp.config.dt, ocp.config.u_gamma_max
-        steer = ocp.config.steering
+        cfg = ocp.config
+        N, dt = cfg.horizon, cfg.dt
         X = np.empty((N + 1, ocp.nx))
         X[0] = x0
-        if kind == "reference" and steer is not None:  # the kite on the path ahead, steering held
+        if kind == "reference":  # the kite on the path ahead; the model fills its own states and inputs
             taus = x0[3] + u_nominal * dt * np.arange(N + 1)
             ref = path.sample(taus).q
             X[1:, :3] = ref[1:]
             X[1:, 2] += 2 * np.pi * np.round((x0[2] - ref[0, 2]) / (2 * np.pi))
             X[:, 3] = taus
-            X[:, 4] = x0[4]
-            U = np.column_stack([np.full(N, u_nominal), np.full(N, x0[4])])
-        elif kind == "reference":
-            taus = x0[3] + u_nominal * dt * np.arange(N + 1)
-            ref = path.sample(taus).q
-            X[1:, :3] = ref[1:]
-            X[1:, 2] += 2 * np.pi * np.round((x0[2] - ref[0, 2]) / (2 * np.pi))
-            X[:, 3] = taus
-            U = np.column_stack([np.full(N, u_nominal), np.diff(X[:, 2]) / dt])
+            U = np.column_stack([np.full(N, u_nominal), cfg.model.reference_inputs(X, x0, dt)])
         else:
             u_tau = u_nominal if kind == "nominal-rate" else 0.0
             U = np.tile(np.array([u_tau, 0.0]), (N, 1))
@@ -148,7 +140,7 @@ class WarmStart:
         X[:, 0] = np.clip(X[:, 0], 0.0, ocp.ubw[ocp.x_index[-1, 0]])
         lim = ocp.ubw[ocp.x_index[-1, 1]]
         X[:, 1] = np.clip(X[:, 1], -lim, lim)
-        umax = gmax if steer is None else steer.delta_max
+        umax = cfg.model.input_bound(cfg)
         U[:, 1] = np.clip(U[:, 1], -umax, umax)
         return ocp.pack(X, U)
 

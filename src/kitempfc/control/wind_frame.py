@@ -3,8 +3,9 @@ r"""Flying the path in the frame of the wind, with the path's assumptions re-che
 The paper's path lives in the ground frame, whose x axis points downwind at ``phi = 0``. When
 the wind turns by :math:`\psi_w` the same path is flown off the wind's axis: the kite is slower
 on one side, the turn rates change, and the path can violate Assumption 4 (a speed ``s <= 0``
-on the upwind side). :class:`WindFrameController` wraps an
-:class:`~kitempfc.control.mpfc.MPFController` and
+on the upwind side). :class:`WindFrameController` wraps a path-following controller
+(:class:`~kitempfc.control.types.PathFollowingController`, e.g. an
+:class:`~kitempfc.control.mpfc.MPFController`) and
 
 * with ``PathFrame.WIND`` flies the path in the frame of the (estimated mean) wind direction
   :math:`\psi_w`: the controller sees the state :math:`(\vartheta, \varphi - \psi_w, \gamma)`
@@ -39,12 +40,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import _validate as v
 from ..errors import ConfigurationError, PathAssumptionError, StateError
-from ..ocp import MPFCConfig
 from ..system.model import PHI_MAX, KiteParameters, check_state, wrap_angle
 from ..system.paths import Path
 from ..system.plants import InputKind
-from .mpfc import MPFController
-from .types import StepEvent, StepEventKind, StepResult
+from .types import PathFollowingController, StepEvent, StepEventKind, StepResult
 
 __all__ = ["PathFrame", "WindFrameController", "WindFrameOptions"]
 
@@ -109,11 +108,12 @@ _Key = tuple[int, int, int, int, int]
 
 
 class WindFrameController:
-    """An :class:`MPFController` flying its path in the wind frame, with re-check and fallback paths.
+    """A path-following controller (e.g. an :class:`~kitempfc.control.mpfc.MPFController`) flying its path in the
+    wind frame, with re-check and fallback paths.
 
     Parameters
     ----------
-    controller : MPFController
+    controller : PathFollowingController
         The controller (built for the path's family); this wrapper owns it from now on.
     options : WindFrameOptions, optional
     fallback_paths : sequence of Path
@@ -124,13 +124,16 @@ class WindFrameController:
 
     def __init__(
         self,
-        controller: MPFController,
+        controller: PathFollowingController,
         options: WindFrameOptions | None = None,
         *,
         fallback_paths: Sequence[Path] = (),
     ) -> None:
-        if not isinstance(controller, MPFController):
-            raise ConfigurationError(f"controller must be a kitempfc.MPFController, got {type(controller).__name__}")
+        if not isinstance(controller, PathFollowingController):
+            raise ConfigurationError(
+                "controller must be a path-following controller (the controller contract with path and "
+                f"max_turn_rate, e.g. a kitempfc.MPFController), got {type(controller).__name__}"
+            )
         if options is not None and not isinstance(options, WindFrameOptions):
             raise ConfigurationError(f"options must be a WindFrameOptions, got {type(options).__name__}")
         if isinstance(fallback_paths, Path) or not isinstance(fallback_paths, Sequence):
@@ -141,7 +144,7 @@ class WindFrameController:
                 raise ConfigurationError(
                     f"fallback_paths[{i}] must be a Path of the controller's family {family.name!r}, got {fb!r}"
                 )
-            fb.check_admissibility(controller.kite, fb.wind, max_turn_rate=controller.config.u_gamma_max)
+            fb.check_admissibility(controller.kite, fb.wind, max_turn_rate=controller.max_turn_rate)
         self.controller = controller
         self.options = options if options is not None else WindFrameOptions()
         self.fallback_paths = tuple(fallback_paths)
@@ -154,9 +157,19 @@ class WindFrameController:
 
     # ------------------------------------------------------------- protocol
     @property
-    def config(self) -> MPFCConfig:
-        """The wrapped controller's problem configuration."""
-        return self.controller.config
+    def dt(self) -> float:
+        """The wrapped controller's sampling time [s]."""
+        return self.controller.dt
+
+    @property
+    def command_bound(self) -> float:
+        """The wrapped controller's command bound."""
+        return self.controller.command_bound
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The wrapped controller's heading-rate bound [rad/s]."""
+        return self.controller.max_turn_rate
 
     @property
     def kite(self) -> KiteParameters:
@@ -240,9 +253,12 @@ class WindFrameController:
         res = self.controller.step(np.array([qv[0], phi, qv[2]]), wind=w_frame, tether_length=L, reel_rate=z, **kwargs)
         if psi == 0.0 and not events:
             return res
-        x_pred = res.x_pred.copy()
-        x_pred[:, 1] += psi
-        return dataclasses.replace(res, x_pred=x_pred, events=res.events + events)
+        plan = res.plan
+        if plan is not None:
+            x_pred = plan.x_pred.copy()
+            x_pred[:, 1] += psi
+            plan = dataclasses.replace(plan, x_pred=x_pred)
+        return dataclasses.replace(res, plan=plan, events=res.events + events)
 
     def _update_direction(self, wind: NDArray[np.float64]) -> float:
         """The frame's direction psi_w [rad] after this step's wind (filtered; kept if the wind is zero)."""
@@ -258,7 +274,7 @@ class WindFrameController:
         if self._psi is None or tc == 0.0:
             self._psi = target
         else:
-            alpha = -math.expm1(-self.config.dt / tc)
+            alpha = -math.expm1(-self.dt / tc)
             self._psi = wrap_angle(self._psi + alpha * wrap_angle(target - self._psi))
         return self._psi
 
@@ -289,7 +305,7 @@ class WindFrameController:
         if not why:
             try:
                 path.check_admissibility(
-                    self.kite, wind, key[4] * o.reel_rate_resolution, L, max_turn_rate=self.config.u_gamma_max
+                    self.kite, wind, key[4] * o.reel_rate_resolution, L, max_turn_rate=self.controller.max_turn_rate
                 )
             except PathAssumptionError as exc:
                 why = str(exc)

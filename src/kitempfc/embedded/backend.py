@@ -230,6 +230,14 @@ class CBackend:
         if self._python is not None:
             self._python.reset()
 
+    def uses_guess(self, p: NDArray[np.float64]) -> bool:
+        """Always: every C solve starts from the guess it is given."""
+        return True
+
+    def statistics(self) -> dict[str, Any]:
+        """Solves handed to the Python SQP and the size of the C workspace."""
+        return {"python_sqp_solves": self.n_python, "workspace_bytes": self.workspace_bytes}
+
     def solve(
         self,
         w0: NDArray[np.float64],

@@ -107,7 +107,8 @@ class _Probe:
                 self.preparation.append(backend.preparation_time)
             else:
                 self.reinit += 1
-        self.plans.append(res.u_pred)  # checked after the run: the probe must not add to the timed step
+        if res.plan is not None:
+            self.plans.append(res.plan.u_pred)  # checked after the run: the probe must not add to the timed step
 
     @property
     def u_violation(self) -> float:
@@ -188,20 +189,13 @@ def _bench_one(
         "u_violation_applied": u_applied_viol,
     }
     be = ctrl.backend
-    if isinstance(be, SQPBackend):
-        row["ipopt_fallbacks"] = be.n_fallbacks
-        row["second_stage"] = be.n_second_stage
-        row["compile"] = be.compile_report.mode
-    if isinstance(be, CBackend):
-        row["python_sqp_solves"] = be.n_python
-        row["workspace_bytes"] = be.workspace_bytes
-    if isinstance(be, RTIBackend):
+    if isinstance(be, RTIBackend):  # the real-time iteration's two phases, as the probe timed them
         row["feedback"] = _stats(np.asarray(probe.feedback))
         row["preparation"] = _stats(np.asarray(probe.preparation))
         row["rti_reinit_steps"] = probe.reinit
         row["rti_step_total"] = _stats(np.asarray(probe.feedback) + np.asarray(probe.preparation))
         row["rti_controller_step"] = _stats(np.concatenate(rti_steps))
-        row["compile"] = be.compile_report.mode
+    row.update(be.statistics())
     return row
 
 

@@ -1,7 +1,18 @@
-"""The optimal control problem: its configuration and its transcription to an NLP."""
+"""The optimal control problem: its configuration, its prediction models and its transcription to an NLP."""
 
 from .config import COLD_START_GUESSES, MPFCConfig
+from .models import HeadingRateModel, PredictionModel
 from .steering import SteeringModel
 from .transcription import NU, NX, OCP, ParameterLayout
 
-__all__ = ["COLD_START_GUESSES", "NU", "NX", "OCP", "MPFCConfig", "ParameterLayout", "SteeringModel"]
+__all__ = [
+    "COLD_START_GUESSES",
+    "NU",
+    "NX",
+    "OCP",
+    "HeadingRateModel",
+    "MPFCConfig",
+    "ParameterLayout",
+    "PredictionModel",
+    "SteeringModel",
+]

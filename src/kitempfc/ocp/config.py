@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -21,7 +21,7 @@ import numpy as np
 from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import PHI_MAX
-from .steering import SteeringModel
+from .models import HeadingRateModel, PredictionModel
 
 __all__ = ["COLD_START_GUESSES", "MAX_HORIZON", "ColdStartGuess", "Graph", "MPFCConfig", "Prediction"]
 
@@ -105,8 +105,8 @@ class MPFCConfig:
         whole multiple ``d * dt`` of the sampling time (to 1e-9 relative) with
         ``0 <= d <= horizon``: the state the plan starts from is an open-loop prediction over
         the ``d`` pending intervals, and it is not extrapolated further than the horizon
-        ``N * dt`` over which the prediction model is trusted anyway. With the steering model
-        it is the dead time of the set steering ``delta_set``.
+        ``N * dt`` over which the prediction model is trusted anyway. With the steering
+        models it is the dead time of the set steering ``delta_set``.
     tau_speed_bound : float or None
         Multiple :math:`c` (> 0) in the virtual-point bound
         :math:`u_\tau \max_\tau |m(\tau)|_S \le c\, s_0` (``s_0`` the kite's angular speed at
@@ -117,10 +117,11 @@ class MPFCConfig:
         (default): no such bound, the paper's problem. The controller refuses a ``c`` below
         the path's ``max|m|_S / min|m|_S``, at which the virtual point could not keep pace
         with a kite on the path.
-    steering : SteeringModel or None
-        Prediction model with the steering actuator (state ``(theta, phi, gamma, tau,
-        delta)``, input ``(u_tau, delta_set)``, :mod:`kitempfc.ocp.steering`). ``None``
-        (default): the paper's model with the heading rate ``u_gamma`` as input.
+    model : PredictionModel
+        The prediction model (:mod:`kitempfc.ocp.models`): :class:`~kitempfc.ocp.models.HeadingRateModel`
+        (default: the paper's model, the heading rate ``u_gamma`` as input) or
+        :class:`~kitempfc.ocp.steering.SteeringModel` (state ``(theta, phi, gamma, tau, delta)``,
+        input ``(u_tau, delta_set)``: the kite turned by a steering actuator).
 
     Numbers given as strings or numpy scalars are converted (``dt="0.1"`` gives ``0.1``);
     booleans must be ``True`` or ``False``. Instances are hashable and compare by value.
@@ -144,7 +145,7 @@ class MPFCConfig:
     cold_start: tuple[ColdStartGuess, ...] = ("nominal-rate", "zero-rate", "reference")
     input_delay: float = 0.0
     tau_speed_bound: float | None = None
-    steering: SteeringModel | None = None
+    model: PredictionModel = field(default_factory=HeadingRateModel)
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -193,10 +194,10 @@ class MPFCConfig:
             if isinstance(self.tau_speed_bound, (bool, np.bool_)):
                 raise ConfigurationError(f"tau_speed_bound must be a number > 0 or None, got {self.tau_speed_bound!r}")
             put("tau_speed_bound", v.positive("tau_speed_bound c", self.tau_speed_bound))
-        if self.steering is not None and not isinstance(self.steering, SteeringModel):
+        if not isinstance(self.model, PredictionModel):
             raise ConfigurationError(
-                f"steering must be a kitempfc SteeringModel or None (the paper's heading-rate model), "
-                f"got {self.steering!r} ({type(self.steering).__name__})"
+                f"model must be a kitempfc PredictionModel (HeadingRateModel(), SteeringModel(...)), "
+                f"got {self.model!r} ({type(self.model).__name__})"
             )
 
     def _checked_delay(self) -> float:
@@ -225,8 +226,8 @@ class MPFCConfig:
 
     @property
     def nx(self) -> int:
-        """Size of the augmented state: 4 ``(theta, phi, gamma, tau)``, 5 with the steering model (``delta``)."""
-        return 4 if self.steering is None else 5
+        """Size of the augmented state (``model.nx``: 4 ``(theta, phi, gamma, tau)`` and the model's own states)."""
+        return self.model.nx
 
     @property
     def horizon_time(self) -> float:

@@ -28,12 +28,19 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
+import numpy as np
 
 from .. import _validate as v
 from ..errors import ConfigurationError
+from ..system.model import dynamics, wind_components, wrap_angle
+from ..system.plants import InputKind
+from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, StepInputs, kinematic_speed
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from .config import MPFCConfig
 
 __all__ = ["GRAVITY", "AirspeedModel", "SteeringModel", "steering_for_turn_rate", "steering_turn_rate"]
 
@@ -52,8 +59,12 @@ class AirspeedModel(enum.Enum):
 
 
 @dataclass(frozen=True)
-class SteeringModel:
+class SteeringModel(PredictionModel):
     r"""The steering actuator and turn-rate law of the prediction model (defaults: Kitepower V3).
+
+    A :class:`~kitempfc.ocp.models.PredictionModel`: state ``(theta, phi, gamma, tau, delta)``,
+    input ``(u_tau, delta_set)``, the kinematic speed of the paper (full or sampled,
+    :attr:`MPFCConfig.prediction`).
 
     Parameters
     ----------
@@ -92,7 +103,7 @@ class SteeringModel:
         (default): no estimate, ``b = 0``.
 
     The dead time of the set steering is not part of this object: it is
-    :attr:`kitempfc.MPFCConfig.input_delay`, compensated by the controller's predictor.
+    :attr:`kitempfc.MPFCConfig.dead_time`, compensated by the controller's predictor.
     """
 
     turn_gain: float = 0.179
@@ -146,6 +157,103 @@ class SteeringModel:
     def lag_factor(self, dt: float) -> float:
         """``1 - exp(-dt / T_delta)``: the exact step of the lag over ``dt`` [s] with the set steering held."""
         return -math.expm1(-dt / self.time_constant)
+
+    # ------------------------------------------------------------------ PredictionModel
+    @property
+    def command_kind(self) -> InputKind:
+        return InputKind.STEERING
+
+    @property
+    def extra_states(self) -> tuple[str, ...]:
+        return ("delta",)
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return ("steering_prev", "turn_bias") if self.rate_bounded else ("turn_bias",)
+
+    def input_bound(self, config: MPFCConfig) -> float:
+        return self.delta_max
+
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+        s = kinematic_speed(x, p, config)
+        va = None
+        if self.airspeed is AirspeedModel.KINEMATIC:
+            w_r = wind_components(x[0], x[1], p.wind)[2]
+            va = ca.sqrt(1 + p.glide_ratio**2) * (w_r - p.reel_rate)
+        turn = steering_turn_rate(self, x[0:3], x[4], s, p.tether_length, va) + p.model["turn_bias"]
+        return ca.vertcat(dynamics(x[0:3], turn, s), u[0], (u[1] - x[4]) / self.time_constant)
+
+    def stage_rows(
+        self, U: list[Any], p: ParameterView, config: MPFCConfig
+    ) -> list[tuple[str, list[Any], float, float]]:
+        if not self.rate_bounded:
+            return []
+        step = self.rate_max * config.dt
+        rows: list[Any] = []
+        prev = p.model["steering_prev"]
+        for u in U:  # |delta_set,k - delta_set,k-1| <= rate dt, the first against the last command
+            rows.append(u[1] - prev)
+            prev = u[1]
+        return [("steering-rate", rows, -step, step)]
+
+    def reference_inputs(self, X: FloatArray, x0: FloatArray, dt: float) -> FloatArray:
+        X[:, 4] = x0[4]  # the steering held
+        return np.full(X.shape[0] - 1, x0[4])
+
+    def tracker(self, config: MPFCConfig) -> ModelTracker:
+        return _SteeringTracker(self, config.dt)
+
+
+class _SteeringTracker(ModelTracker):
+    """The actual steering (measured, or the lag driven by the commands), the last command and the bias."""
+
+    def __init__(self, model: SteeringModel, dt: float) -> None:
+        self.model = model
+        self.dt = dt
+        self.reset()
+
+    def reset(self) -> None:
+        self.delta: float | None = None  # estimate of the actual steering at the next step
+        self.last_command = 0.0  # the last delta_set commanded (its rate bound)
+        self.bias = 0.0  # estimated turn-rate bias [rad/s]
+        self.expected: float | None = None  # heading predicted for the next measurement
+
+    def state(self, inputs: StepInputs) -> FloatArray:
+        if math.isfinite(inputs.steering):
+            self.delta = inputs.steering
+        self._update_bias(float(inputs.q[2]))
+        q = inputs.q
+        return np.array([q[0], q[1], q[2], inputs.tau, 0.0 if self.delta is None else self.delta])
+
+    def _update_bias(self, gamma: float) -> None:
+        """Move the turn-rate bias towards the heading residual of the last prediction."""
+        tc = self.model.bias_time_constant
+        if tc is None or self.expected is None:
+            return
+        residual = wrap_angle(gamma - self.expected) / self.dt
+        bias = self.bias - math.expm1(-self.dt / tc) * residual
+        if math.isfinite(bias):
+            self.bias = bias
+
+    def parameters(self) -> dict[str, float]:
+        out = {"turn_bias": self.bias}
+        if self.model.rate_bounded:
+            out["steering_prev"] = self.last_command
+        return out
+
+    def commanded(self, x: FloatArray, command: float, acting: tuple[float, float], advance: Any) -> None:
+        self.last_command = command
+        out = advance(x, acting)
+        gamma = float(out[2])
+        self.expected = gamma if math.isfinite(gamma) else None
+        delta = float(out[4])
+        self.delta = delta if math.isfinite(delta) else float(x[4])
+
+    def straight(self, inputs: StepInputs) -> float:
+        return steering_for_turn_rate(self.model, inputs.q, 0.0, inputs.speed, inputs.tether_length)
+
+    def from_heading_rate(self, u_gamma: float, inputs: StepInputs) -> float:
+        return steering_for_turn_rate(self.model, inputs.q, u_gamma, inputs.speed, inputs.tether_length)
 
 
 def steering_turn_rate(

@@ -17,9 +17,11 @@ Decision variables, stage-wise (acados-style ``_0 ... _e`` naming)::
     w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N],
     x_k = (theta, phi, gamma, tau),  u_k = (u_tau, u_gamma)
 
-With the steering prediction model (``MPFCConfig.steering``, :mod:`kitempfc.ocp.steering`)
+The dynamics, the heading and any further states come from the prediction model
+(``MPFCConfig.model``, :mod:`kitempfc.ocp.models`): with the steering model
 ``x_k = (theta, phi, gamma, tau, delta)`` and ``u_k = (u_tau, delta_set)``; the sizes are
-``OCP.nx`` and ``OCP.nu``.
+``OCP.nx`` and ``OCP.nu``, and the path error is taken of the model's output
+``q = (theta, phi, gamma)`` of ``x``.
 
 Discrete objective (rectangle rule on the nodes, ``delta`` the sample time)::
 
@@ -38,28 +40,28 @@ would be a free variable that appears nowhere else: its heading-rate component
 ``e_gamma * Qf_33 * u_gamma`` alone could satisfy (6d) whenever ``e_gamma != 0``,
 which makes the constraint nearly vacuous. See ``docs/ocp.md``.
 
-Optional rows after the terminal constraints (``OCP.stage_rows``), one per stage, linear:
+Optional rows after the terminal constraints (``OCP.stage_rows``), one per stage:
 ``u_tau,k <= b`` with the per-step bound ``b`` an NLP parameter (``MPFCConfig.tau_speed_bound``),
-and ``|delta_set,k - delta_set,k-1| <= rate_max * delta`` (the steering model's rate bound, the
-first against the last command, an NLP parameter). Without these options the NLP is the
-paper's, number for number.
+then the model's own rows (:meth:`~kitempfc.ocp.models.PredictionModel.stage_rows`, e.g. the
+steering model's ``|delta_set,k - delta_set,k-1| <= rate_max * delta``, the first against the
+last command, an NLP parameter). Without these options the NLP is the paper's, number for number.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ..system.model import PHI_MAX, THETA_MAX, dynamics, speed, wind_components
+from ..system.model import PHI_MAX, THETA_MAX
 from ..system.paths import PathFamily
 from .config import MPFCConfig
-from .steering import AirspeedModel, steering_turn_rate
+from .models import ParameterView
 
 __all__ = ["NU", "NX", "OCP", "ParameterLayout"]
 
@@ -69,7 +71,11 @@ NU = 2  #: input (u_tau, u_gamma), or (u_tau, delta_set) with the steering model
 
 @dataclass(frozen=True)
 class ParameterLayout:
-    """Slices of the NLP parameter vector ``p``."""
+    """Slices of the NLP parameter vector ``p``.
+
+    ``model`` maps the prediction model's own parameters
+    (:attr:`~kitempfc.ocp.models.PredictionModel.parameter_names`) to their index.
+    """
 
     x0: slice
     wind: slice
@@ -80,8 +86,18 @@ class ParameterLayout:
     path: slice
     size: int
     tau_bound: int | None = None
-    steering_prev: int | None = None
-    turn_bias: int | None = None
+    model: dict[str, int] = field(default_factory=dict)
+
+    def view(self, p: Any) -> ParameterView:
+        """The entries of ``p`` a prediction model reads."""
+        return ParameterView(
+            wind=p[self.wind],
+            glide_ratio=p[self.glide_ratio],
+            tether_length=p[self.tether_length],
+            reel_rate=p[self.reel_rate],
+            sampled_speed=p[self.sampled_speed],
+            model={name: p[i] for name, i in self.model.items()},
+        )
 
 
 class OCP:
@@ -104,14 +120,11 @@ class OCP:
         n_path = family.n_parameters
         o = self.nx
         size = o + 6 + n_path
-        tau_bound = steering_prev = None
+        tau_bound = None
         if config.tau_speed_bound is not None:
             tau_bound, size = size, size + 1
-        if config.steering is not None and config.steering.rate_bounded:
-            steering_prev, size = size, size + 1
-        turn_bias = None
-        if config.steering is not None:
-            turn_bias, size = size, size + 1
+        model_parameters = {name: size + i for i, name in enumerate(config.model.parameter_names)}
+        size += len(model_parameters)
         self.layout = ParameterLayout(
             x0=slice(0, o),
             wind=slice(o, o + 2),
@@ -122,8 +135,7 @@ class OCP:
             path=slice(o + 6, o + 6 + n_path),
             size=size,
             tau_bound=tau_bound,
-            steering_prev=steering_prev,
-            turn_bias=turn_bias,
+            model=model_parameters,
         )
         self._build()
 
@@ -148,24 +160,9 @@ class OCP:
         xs = ca.SX.sym("x", self.nx)
         us = ca.SX.sym("u", self.nu)
         ps = ca.SX.sym("p", lay.size)
-        q_s = xs[0:3]
-        if cfg.prediction == "full":
-            s_s = speed(q_s, ps[lay.wind], ps[lay.glide_ratio], ps[lay.tether_length], ps[lay.reel_rate])
-        else:
-            s_s = ps[lay.sampled_speed]
-        steer = cfg.steering
-        if steer is None:
-            qdot = dynamics(q_s, us[1], s_s)
-            xdot = ca.vertcat(qdot, us[0])
-        else:
-            bias = ps[lay.turn_bias] if lay.turn_bias is not None else 0.0
-            va = None
-            if steer.airspeed is AirspeedModel.KINEMATIC:
-                w_r = wind_components(q_s[0], q_s[1], ps[lay.wind])[2]
-                va = ca.sqrt(1 + ps[lay.glide_ratio] ** 2) * (w_r - ps[lay.reel_rate])
-            turn = steering_turn_rate(steer, q_s, xs[4], s_s, ps[lay.tether_length], va) + bias
-            qdot = dynamics(q_s, turn, s_s)
-            xdot = ca.vertcat(qdot, us[0], (us[1] - xs[4]) / steer.time_constant)
+        model = cfg.model
+        pv = lay.view(ps)
+        xdot = model.xdot(xs, us, pv, cfg)
         f_ode = ca.Function("f_ode", [xs, us, ps], [xdot], ["x", "u", "p"], ["xdot"])
 
         h = cfg.dt / cfg.rk4_steps
@@ -179,15 +176,18 @@ class OCP:
         self.f_discrete = ca.Function("F", [xs, us, ps], [xk], ["x", "u", "p"], ["x_next"])
         self.f_ode = f_ode
 
-        # --- path error e(x, p_path) with wrapped heading difference
+        # --- path error e(x, p_path) of the model's output q, with wrapped heading difference
+        q_out = model.output(xs, pv)
         qref = self.family.reference(xs[3], ps[lay.path])
         m_ref = self.family.tangent(xs[3], ps[lay.path])
-        dgam = xs[2] - qref[2]
-        e_s = ca.vertcat(xs[0] - qref[0], xs[1] - qref[1], ca.atan2(ca.sin(dgam), ca.cos(dgam)))
+        dgam = q_out[2] - qref[2]
+        e_s = ca.vertcat(q_out[0] - qref[0], q_out[1] - qref[1], ca.atan2(ca.sin(dgam), ca.cos(dgam)))
         self.f_error = ca.Function("e", [xs, ps], [e_s, m_ref], ["x", "p"], ["e", "m"])
+        #: the model's output ``q = (theta, phi, gamma)`` of an augmented state
+        self.f_output = ca.Function("q_of_x", [xs, ps], [q_out], ["x", "p"], ["q"])
 
-        # terminal constraint expressions as a function of (x_N, u_{N-1}, p)
-        qdot_T = f_ode(xs, us, ps)[0:3]
+        # terminal constraint expressions as a function of (x_N, u_{N-1}, p); qdot of the model's output
+        qdot_T = model.output_rate(xs, f_ode(xs, us, ps), pv)
         c6d = 0.5 * ca.dot(e_s, Qd * e_s) + ca.dot(e_s, Qf * qdot_T)
         c6e = ca.dot(e_s, Qf * m_ref)
         self.f_terminal = ca.Function("terminal", [xs, us, ps], [c6d, c6e], ["x", "u", "p"], ["c6d", "c6e"])
@@ -248,17 +248,13 @@ class OCP:
                 lbg.append(-math.inf)
                 ubg.append(0.0)
             row += N
-        steer = cfg.steering
-        if steer is not None and lay.steering_prev is not None:  # |delta_set,k - delta_set,k-1| <= rate dt
-            self.stage_rows["steering-rate"] = row
-            step = steer.rate_max * cfg.dt
-            prev = p[lay.steering_prev]
-            for k in range(N):
-                g.append(U[k][1] - prev)
-                prev = U[k][1]
-                lbg.append(-step)
-                ubg.append(step)
-            row += N
+        for name, rows, low, high in cfg.model.stage_rows(U, lay.view(p), cfg):
+            self.stage_rows[name] = row
+            for r in rows:
+                g.append(r)
+                lbg.append(low)
+                ubg.append(high)
+            row += len(rows)
 
         self.w = ca.vertcat(*w)
         self.p = p
@@ -279,7 +275,7 @@ class OCP:
         nx, nu = self.nx, self.nu
         x_lb = np.array([0.0, -ph_hi, -big, -big] + [-big] * (nx - 4))
         x_ub = np.array([th_hi, ph_hi, big, big] + [big] * (nx - 4))
-        u_max = cfg.u_gamma_max if cfg.steering is None else cfg.steering.delta_max
+        u_max = cfg.model.input_bound(cfg)
         u_lb = np.array([0.0, -u_max])
         u_ub = np.array([cfg.u_tau_max, u_max])
         lbw: list[NDArray[np.float64]] = []
@@ -319,18 +315,20 @@ class OCP:
         path_parameters: NDArray[np.float64],
         *,
         tau_bound: float = math.inf,
-        steering_prev: float = 0.0,
-        turn_bias: float = 0.0,
+        model: dict[str, float] | None = None,
     ) -> NDArray[np.float64]:
-        """Assemble ``p`` (``tau_bound`` [1/s], ``steering_prev`` [-], ``turn_bias`` [rad/s] if in the layout)."""
+        """Assemble ``p`` (``tau_bound`` [1/s] if in the layout; ``model``: the prediction model's parameters
+        by name, the model's defaults for those not given)."""
         lay = self.layout
         p = np.empty(lay.size)
-        if lay.turn_bias is not None:
-            p[lay.turn_bias] = turn_bias
         if lay.tau_bound is not None:
             p[lay.tau_bound] = tau_bound
-        if lay.steering_prev is not None:
-            p[lay.steering_prev] = steering_prev
+        if lay.model:
+            values = self.config.model.parameter_defaults()
+            if model:
+                values.update(model)
+            for name, i in lay.model.items():
+                p[i] = values[name]
         p[lay.x0] = x0
         p[lay.wind] = wind
         p[lay.glide_ratio] = glide_ratio

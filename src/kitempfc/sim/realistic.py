@@ -391,10 +391,11 @@ def estimator_config(setup: RealisticSetup, kite: KiteParameters) -> KalmanEstim
 
 @dataclass(frozen=True)
 class RealisticLoop:
-    """The pieces of one realistic run (:func:`build_loop`)."""
+    """The pieces of one realistic run (:func:`build_loop`); ``config`` is the MPFC's problem."""
 
     setup: RealisticSetup
     controller: MPFController | WindFrameController
+    config: MPFCConfig
     plant: KitePlant
     wind: WindField
     sensor: SensorChain
@@ -434,6 +435,7 @@ def build_loop(
     return RealisticLoop(
         setup=setup,
         controller=controller,
+        config=cfg,
         plant=plant,
         wind=wind,
         sensor=sensor,
@@ -465,7 +467,7 @@ def run_setup(
         tether_length=setup.tether_length,
         duration=setup.duration,
         name=name,
-        meta={"setup": setup, "seed": setup.seed, "config": repr(loop.controller.config)},
+        meta={"setup": setup, "seed": setup.seed, "config": repr(loop.config)},
         progress=progress,
         sensor=loop.sensor,
         estimator=loop.estimator,

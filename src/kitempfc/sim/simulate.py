@@ -17,7 +17,7 @@ path and reel rate), and logs one row per simulator step in a
 * **actuator**: commanded heading rate -> applied heading rate; default ideal.
 
 The simulator steps with ``dt`` (default: the controller's sampling time
-``T_c = controller.config.dt``); the sensor, estimator and controller run every
+``T_c = controller.dt``); the sensor, estimator and controller run every
 ``T_c / dt`` steps (a whole number) and the command is held in between;
 plant and actuator run every step. Input, wind and reel rate are held
 constant over each step (zero-order hold). With the defaults the loop is the
@@ -43,7 +43,7 @@ from ..control.types import ClosedLoopController, StepResult
 from ..errors import ConfigurationError, StateError
 from ..system.model import KiteParameters, check_state, speed
 from ..system.paths import Path, path_error
-from ..system.plants import KitePlant, Plant, PlantState, input_kind_of
+from ..system.plants import InputKind, KitePlant, Plant, PlantState, input_kind_of
 from ..system.wind import ConstantWind, WindField, WindModel, kite_position
 from .components import IdealActuator, PassThroughEstimator, PerfectSensor
 from .interfaces import Actuator, Estimate, Estimator, Measurement, Sensor, StepRecord
@@ -255,18 +255,29 @@ def _component(kind: str, obj: Any, protocol: type, default: Any, rule: str) -> 
 
 
 def _check_controller(controller: Any) -> None:
-    """The controller has what the loop uses: ``config.dt``, ``kite``, ``reset``, ``set_path``, ``step``."""
-    missing = [n for n in ("reset", "set_path", "step") if not callable(getattr(controller, n, None))]
-    config = getattr(controller, "config", None)
-    if not isinstance(getattr(config, "dt", None), (int, float)):
-        missing.append("config.dt")
-    if not isinstance(getattr(controller, "kite", None), KiteParameters):
-        missing.append("kite (KiteParameters)")
-    if missing:
+    """The controller implements the contract (:class:`~kitempfc.control.types.ClosedLoopController`)."""
+    rule = (
+        "the controller contract (kitempfc.control.types.ClosedLoopController): dt [s] > 0, command_kind "
+        "(an InputKind), command_bound, kite (KiteParameters), reset, set_path and step"
+    )
+    if not isinstance(controller, ClosedLoopController):
+        missing = [
+            n
+            for n in ("dt", "command_kind", "command_bound", "kite", "reset", "set_path", "step")
+            if not hasattr(controller, n)
+        ]
         raise ConfigurationError(
-            f"controller must be an MPFController, a FieldController or anything with config.dt, kite, reset, "
-            f"set_path and step; {controller!r} ({type(controller).__name__}) lacks {', '.join(missing)}"
+            f"controller must implement {rule}; {controller!r} ({type(controller).__name__}) lacks {', '.join(missing)}"
         )
+    dt = controller.dt
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0:
+        raise ConfigurationError(f"controller.dt must be a sampling time > 0 s ({rule}); got {dt!r}")
+    if not isinstance(controller.command_kind, InputKind):
+        raise ConfigurationError(
+            f"controller.command_kind must be a kitempfc InputKind; got {controller.command_kind!r}"
+        )
+    if not isinstance(controller.kite, KiteParameters):
+        raise ConfigurationError(f"controller.kite must be a kitempfc KiteParameters; got {controller.kite!r}")
 
 
 def _controller_ratio(T_c: float, dt: float) -> int:
@@ -275,8 +286,8 @@ def _controller_ratio(T_c: float, dt: float) -> int:
     r = round(ratio)
     if r < 1 or abs(ratio - r) > 1e-9 * r:
         raise ConfigurationError(
-            f"the controller's sampling time config.dt = {T_c} s must be a whole multiple of the simulator "
-            f"step dt = {dt} s (ratio {ratio:.6g}); allowed: dt = config.dt / m for an integer m >= 1"
+            f"the controller's sampling time controller.dt = {T_c} s must be a whole multiple of the simulator "
+            f"step dt = {dt} s (ratio {ratio:.6g}); allowed: dt = controller.dt / m for an integer m >= 1"
         )
     return r
 
@@ -305,10 +316,9 @@ def simulate(
     Parameters
     ----------
     controller : ClosedLoopController
-        An :class:`~kitempfc.control.mpfc.MPFController`, a
-        :class:`~kitempfc.control.field_controller.FieldController` or anything with
-        the same ``config.dt``, ``kite``, ``reset``, ``set_path`` and ``step``.
-        Reset before the run (with ``tau0``).
+        Any controller of the contract (:class:`~kitempfc.control.types.ClosedLoopController`:
+        ``dt``, ``command_kind``, ``command_bound``, ``kite``, ``reset``, ``set_path``, ``step``),
+        e.g. an :class:`~kitempfc.control.mpfc.MPFController`. Reset before the run (with ``tau0``).
     q0 : array_like (3,)
         Initial kite state, inside Q.
     phases : sequence of Phase
@@ -335,8 +345,8 @@ def simulate(
         Default :class:`~kitempfc.sim.components.IdealActuator`.
     dt : float, optional
         Simulator step [s], > 0; default the controller's sampling time
-        ``config.dt``, which must be a whole multiple of it: the controller runs
-        every ``round(config.dt / dt)`` steps, its command held in between.
+        ``controller.dt``, which must be a whole multiple of it: the controller runs
+        every ``round(controller.dt / dt)`` steps, its command held in between.
     tau0 : float, optional
         Initial virtual-point parameter, passed to ``controller.reset(tau0)``;
         default the controller's own choice.
@@ -415,14 +425,14 @@ def _setup(
         "actuator", actuator, Actuator, IdealActuator(), "reset() and apply(command, dt)"
     )
     plant_obj = plant_ if plant_ is not None else Plant(controller.kite)
-    plant_kind, command_kind = input_kind_of(plant_obj, "input_kind"), input_kind_of(controller, "command_kind")
+    plant_kind, command_kind = input_kind_of(plant_obj, "input_kind"), controller.command_kind
     if plant_kind is not command_kind:
         raise ConfigurationError(
             f"the controller commands the {command_kind.value} but the plant {type(plant_obj).__name__} takes the "
             f"{plant_kind.value}; allowed: a plant and a controller of the same kind"
         )
     L = v.positive("tether_length", controller.kite.tether_length if tether_length is None else tether_length, unit="m")
-    T_c = controller.config.dt
+    T_c = controller.dt
     if dt is None:
         dt, ratio = T_c, 1
     else:
@@ -586,8 +596,12 @@ def _run_loop(
         log.solve_time[k] = res.solve_time
         log.status.append(res.status)
         log.fallback.append(res.fallback)
-        log.c6d[k] = res.terminal_6d
-        log.c6e[k] = res.terminal_6e
+        plan = res.plan
+        if plan is None:
+            log.c6d[k] = log.c6e[k] = math.nan
+        else:
+            log.c6d[k] = plan.terminal_6d
+            log.c6e[k] = plan.terminal_6e
         log.q_measured[k] = meas.q
         log.q_estimated[k] = est.q
         log.wind[k] = wv

@@ -7,7 +7,7 @@ times for new parameters. Back ends are registered in :mod:`kitempfc.solvers.reg
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,4 +61,16 @@ class Backend(Protocol):
 
     def reset(self) -> None:
         """Forget everything kept between solves, so that the next solve is that of a fresh back end."""
+        ...
+
+    def uses_guess(self, p: NDArray[np.float64]) -> bool:
+        """Whether the next warm :meth:`solve` for ``p`` reads its initial guess.
+
+        A back end that solves from an iterate of its own (the real-time iteration with a
+        prepared QP) returns False, so that the caller need not build the guess.
+        """
+        ...
+
+    def statistics(self) -> dict[str, Any]:
+        """Counters of the back end since it was built (for benchmarks; empty if it keeps none)."""
         ...

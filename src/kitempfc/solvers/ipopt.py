@@ -145,6 +145,14 @@ class IpoptBackend:
     def reset(self) -> None:
         """Nothing to forget: every IPOPT solve starts from the guess and multipliers it is given."""
 
+    def uses_guess(self, p: NDArray[np.float64]) -> bool:
+        """Always: every IPOPT solve starts from the guess it is given."""
+        return True
+
+    def statistics(self) -> dict[str, Any]:
+        """None kept (IPOPT reports per solve)."""
+        return {}
+
     def solve(
         self,
         w0: NDArray[np.float64],

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,6 +119,18 @@ class SQPBackend:
         for arr in (self._best.w, self._best.lam_x, self._best.lam_g):
             arr.fill(0.0)
         self.last_kkt = math.nan
+
+    def uses_guess(self, p: NDArray[np.float64]) -> bool:
+        """Always: every SQP solve starts from the guess it is given."""
+        return True
+
+    def statistics(self) -> dict[str, Any]:
+        """IPOPT fallbacks and second-stage solves so far, and how the functions were compiled."""
+        return {
+            "ipopt_fallbacks": self.n_fallbacks,
+            "second_stage": self.n_second_stage,
+            "compile": self.compile_report.mode,
+        }
 
     def build_fallback(self) -> IpoptBackend:
         """Build the IPOPT fallback now (it is otherwise built at its first use, inside a solve).

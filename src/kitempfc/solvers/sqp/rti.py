@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -124,15 +125,19 @@ class RTIBackend:
         self._w_u0[:] = w[self._u0]
         self._prepared = True
 
-    def ready(self, p: NDArray[np.float64]) -> bool:
-        """Whether :meth:`solve` with multipliers given runs a real-time iteration for ``p``.
+    def uses_guess(self, p: NDArray[np.float64]) -> bool:
+        """Whether :meth:`solve` with multipliers given reads the guess for ``p``.
 
-        True when a QP is prepared and the path parameters are those it was prepared
-        with; the guess passed to :meth:`solve` is then not used (the iterate is the
-        prepared, shifted one), so a caller need not build it.
+        False when a QP is prepared and the path parameters are those it was prepared
+        with: :meth:`solve` then runs a real-time iteration from the prepared, shifted
+        iterate, so a caller need not build a guess.
         """
         path = self._path_slice
-        return self._prepared and p[path].tobytes() == self._p_prep[path].tobytes()
+        return not (self._prepared and p[path].tobytes() == self._p_prep[path].tobytes())
+
+    def statistics(self) -> dict[str, Any]:
+        """How the functions were compiled."""
+        return {"compile": self.compile_report.mode}
 
     def reset(self) -> None:
         """Forget the prepared QP and the converged SQP's state: the next solve is a cold start."""
