@@ -11,7 +11,7 @@ from .control.wind_frame import PathFrame, WindFrameController, WindFrameOptions
 from .embedded.backend import CSolverOptions
 from .embedded.export import export_c
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
-from .ocp import OCP, HeadingRateModel, MPFCConfig, PredictionModel
+from .ocp import OCP, DynamicSteeringModel, HeadingRateModel, MPFCConfig, PredictionModel
 from .ocp.steering import AirspeedModel, SteeringModel
 from .sim.components import (
     ActuatorChain,
@@ -59,6 +59,7 @@ __all__ = [
     "ConstantWind",
     "ControllerVariant",
     "DelayActuator",
+    "DynamicSteeringModel",
     "Estimate",
     "Estimator",
     "ExtremeDirectionChange",

@@ -386,7 +386,7 @@ class MPFController:
             if "u" not in self.config.model.extra_states:
                 raise ConfigurationError(
                     "kite_speed (the measured kite speed) is only used by a prediction model with the speed as a "
-                    "state (MPFCConfig(model=a model with a speed state)); this controller's model is "
+                    "state (MPFCConfig(model=DynamicSteeringModel(...))); this controller's model is "
                     f"{type(self.config.model).__name__}"
                 )
             measured_speed = v.positive("kite_speed", kite_speed, unit="m/s")

@@ -189,7 +189,11 @@ class ClosedLoopController(Protocol):
         reel_rate: float = ...,
     ) -> StepResult:
         """The command for the estimated state ``q = (theta, phi, gamma)`` [rad] and the given wind [m/s],
-        tether length [m] and reel rate [m/s]."""
+        tether length [m] and reel rate [m/s].
+
+        A controller whose prediction uses the kite speed or the actual steering also takes them, as
+        the keywords ``kite_speed`` [m/s] and ``steering`` [-]; the simulator passes them when the
+        estimator gives them (:attr:`kitempfc.sim.interfaces.Estimate.kite_speed`)."""
         ...
 
 

@@ -222,6 +222,7 @@ class WindFrameController:
         reel_rate: float = 0.0,
         speed_estimate: float | None = None,
         steering: float | None = None,
+        kite_speed: float | None = None,
     ) -> StepResult:
         """The wrapped controller's step in the frame flown; arguments as :meth:`MPFController.step`.
 
@@ -250,6 +251,8 @@ class WindFrameController:
             kwargs["speed_estimate"] = speed_estimate
         if steering is not None:
             kwargs["steering"] = steering
+        if kite_speed is not None:
+            kwargs["kite_speed"] = kite_speed
         res = self.controller.step(np.array([qv[0], phi, qv[2]]), wind=w_frame, tether_length=L, reel_rate=z, **kwargs)
         if psi == 0.0 and not events:
             return res

@@ -1,6 +1,7 @@
 """The optimal control problem: its configuration, its prediction models and its transcription to an NLP."""
 
 from .config import COLD_START_GUESSES, MPFCConfig
+from .dynamic_steering import DynamicSteeringModel
 from .models import HeadingRateModel, PredictionModel
 from .steering import SteeringModel
 from .transcription import NU, NX, OCP, ParameterLayout
@@ -10,6 +11,7 @@ __all__ = [
     "NU",
     "NX",
     "OCP",
+    "DynamicSteeringModel",
     "HeadingRateModel",
     "MPFCConfig",
     "ParameterLayout",

@@ -215,6 +215,11 @@ class PredictionModel(abc.ABC):
         """Constraint rows of the model on the inputs: ``(name, rows, lower, upper)``, one row per stage."""
         return []
 
+    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: MPFCConfig) -> list[Any]:
+        """The model's own least-squares cost terms ``r`` (the objective gains ``1/2 |r|^2``; CasADi), e.g. a
+        penalty on the rate of the command or on a speed below a floor. None for the paper's model."""
+        return []
+
     def reference_inputs(self, X: FloatArray, x0: FloatArray, dt: float) -> FloatArray:
         """``u_1`` of the ``reference`` cold-start guess (the kite on the path, ``X`` its states) and fills
         the model's states of ``X`` in place."""

@@ -223,6 +223,10 @@ class OCP:
         e_N = self.f_error(X[N], p)[0]
         if cfg.terminal_penalty:
             J += 0.5 * ca.dot(e_N, Qf * e_N)
+        #: the prediction model's own least-squares terms (``J`` gains ``1/2 |r|^2``; empty for the paper's model)
+        self.model_residual: Any = ca.vertcat(*cfg.model.residuals(X, U, self.layout.view(p), cfg))
+        if self.model_residual.numel() > 0:
+            J += 0.5 * ca.dot(self.model_residual, self.model_residual)
         c6d, c6e = self.f_terminal(X[N], U[N - 1], p)
         self.terminal_rows: dict[str, int] = {}
         row = nx * (N + 1)

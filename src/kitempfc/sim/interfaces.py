@@ -66,6 +66,10 @@ class Measurement(NamedTuple):
         Measured horizontal wind ``(v_x, v_y)`` [m/s] (at the ground station, or wherever the sensor says).
     airspeed : float
         Measured apparent wind speed at the kite [m/s] (NaN: not measured).
+    kite_speed : float
+        Measured kite speed over the ground [m/s] (a GPS; NaN: not measured).
+    steering : float
+        Measured actual steering ``delta`` [-] (the steering actuator's position; NaN: not measured).
 
     A NaN entry means "no new value at this sample" (a dropout, a sensor not fitted):
     estimators hold or predict through it, they never pass it to the controller.
@@ -77,6 +81,8 @@ class Measurement(NamedTuple):
     z: float
     wind: NDArray[np.float64]
     airspeed: float = math.nan
+    kite_speed: float = math.nan
+    steering: float = math.nan
 
 
 class Estimate(NamedTuple):
@@ -92,12 +98,20 @@ class Estimate(NamedTuple):
         Reel rate [m/s].
     wind : ndarray, shape (2,)
         Horizontal wind ``(v_x, v_y)`` [m/s] the controller's prediction uses.
+    kite_speed : float
+        Estimated kite speed over the ground [m/s] (NaN: the estimator has none). Passed to the
+        controller's step as ``kite_speed`` when finite.
+    steering : float
+        Estimated actual steering ``delta`` [-] (NaN: none). Passed to the controller's step as
+        ``steering`` when finite.
     """
 
     q: NDArray[np.float64]
     L: float
     z: float
     wind: NDArray[np.float64]
+    kite_speed: float = math.nan
+    steering: float = math.nan
 
 
 class StepRecord(NamedTuple):

@@ -35,7 +35,7 @@ from .. import _validate as v
 from ..control.mpfc import MPFController
 from ..control.wind_frame import PathFrame, WindFrameController, WindFrameOptions
 from ..errors import ConfigurationError
-from ..ocp import MPFCConfig
+from ..ocp import DynamicSteeringModel, MPFCConfig
 from ..solvers import SolverOptions, SQPOptions
 from ..system.model import KiteParameters, wrap_angle
 from ..system.paths import Path, lemniscate
@@ -53,8 +53,9 @@ from ..system.v3 import V3_CD_POWERED, V3_CL_POWERED, tether_drag_share
 from ..system.wind import WindField
 from ..system.windfield import MannTurbulence, PowerLawProfile
 from .components import ActuatorChain, DelayActuator, IdealActuator, SaturationActuator
+from .dynamic_estimator import DynamicEstimatorConfig, DynamicKalmanEstimator
 from .estimators import KalmanEstimator, KalmanEstimatorConfig
-from .interfaces import Actuator
+from .interfaces import Actuator, Estimator
 from .sensors import GroundAnemometer, Noise, SensorChain, TrueOutputs
 from .simulate import Phase, SimulationResult, simulate
 
@@ -124,6 +125,10 @@ class ControllerVariant(enum.Enum):
     HEADING_RATE = "u_gamma MPFC with dead-time compensation, through the steering map"
     #: the same MPFC flying the path in the frame of the estimated wind direction (WindFrameController)
     WIND_FRAME = "u_gamma MPFC in the frame of the estimated wind direction"
+    #: the actuator-aware MPFC: the set steering commanded through the dead time, the rate and range
+    #: of the actuator, predicted with the dynamic steering model (air-relative turn law, gravity,
+    #: inertia) from the dynamic Kalman filter's state, kite speed, steering and wind
+    DYNAMIC_STEERING = "set-steering MPFC with the dynamic steering model and its Kalman filter"
 
 
 class Schedule(enum.Enum):
@@ -180,6 +185,8 @@ class RealisticSetup:
         Simulated time [s], ``> 0``. Default 120.
     seed : int
         Seed of every random element (>= 0).
+    steering_rate_limit : float
+        Rate limit [1/s] of the steering actuator (> 0; ``inf``: none). Default ``inf``.
     """
 
     plant: PlantKind = PlantKind.POINT_MASS
@@ -196,6 +203,7 @@ class RealisticSetup:
     reel_in_elevation: float = REEL_IN_H
     duration: float = 120.0
     seed: int = 0
+    steering_rate_limit: float = math.inf
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -228,6 +236,20 @@ class RealisticSetup:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
         put(self, "seed", int(seed))
+        try:
+            rate = float(self.steering_rate_limit)
+        except (TypeError, ValueError):
+            rate = math.nan
+        if not rate > 0:
+            raise ConfigurationError(
+                f"steering_rate_limit must be a number > 0 [1/s] (inf: none), got {self.steering_rate_limit!r}"
+            )
+        put(self, "steering_rate_limit", rate)
+        if self.controller is ControllerVariant.DYNAMIC_STEERING and self.plant is PlantKind.KINEMATIC:
+            raise ConfigurationError(
+                "controller DYNAMIC_STEERING commands the set steering: it needs a plant with a steering actuator "
+                "(PlantKind.POINT_MASS or STEERED_KINEMATIC), not PlantKind.KINEMATIC"
+            )
 
     def replace(self, **changes: Any) -> RealisticSetup:
         """A copy with some fields changed (validated again)."""
@@ -288,7 +310,17 @@ U_GAMMA_MAX = u_gamma_bound()
 
 
 def controller_config(setup: RealisticSetup) -> MPFCConfig:
-    """The MPFC problem of ``setup``: N = 10, dt = 0.2 s, the dead time compensated, the bounds."""
+    """The MPFC problem of ``setup``: N = 10, dt = 0.2 s, the dead time compensated, the bounds (and the
+    dynamic steering model with the actuator's rate for ``DYNAMIC_STEERING``)."""
+    if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        return MPFCConfig(
+            horizon=CONTROLLER_HORIZON,
+            dt=CONTROLLER_DT,
+            u_gamma_max=U_GAMMA_MAX,
+            input_delay=setup.compensated_delay,
+            tau_speed_bound=TAU_SPEED_BOUND,
+            model=dynamic_model(setup),
+        )
     return MPFCConfig(
         horizon=CONTROLLER_HORIZON,
         dt=CONTROLLER_DT,
@@ -296,6 +328,11 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
         input_delay=setup.compensated_delay,
         tau_speed_bound=TAU_SPEED_BOUND,
     )
+
+
+def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
+    """The dynamic steering model of the V3 point mass with the set-up's actuator range and rate."""
+    return DynamicSteeringModel(delta_max=STEERING_LIMIT, rate_max=setup.steering_rate_limit)
 
 
 def _model_kite(setup: RealisticSetup) -> KiteParameters:
@@ -355,9 +392,10 @@ def _wind_field(setup: RealisticSetup) -> WindField:
 
 
 def _steering_actuator(setup: RealisticSetup) -> SteeringActuatorParameters:
-    # the V3's identified lag-free actuator with its range; the rate limit of the flight computer's
-    # set steering is not modelled (docs/robustness.md)
-    return SteeringActuatorParameters(dead_time=setup.dead_time, limit=STEERING_LIMIT, rate_limit=math.inf)
+    # the V3's identified lag-free actuator with its range and the set-up's rate limit
+    return SteeringActuatorParameters(
+        dead_time=setup.dead_time, limit=STEERING_LIMIT, rate_limit=setup.steering_rate_limit
+    )
 
 
 def _plant(setup: RealisticSetup, kite: KiteParameters) -> tuple[KitePlant, Actuator]:
@@ -365,13 +403,16 @@ def _plant(setup: RealisticSetup, kite: KiteParameters) -> tuple[KitePlant, Actu
         delay = DelayActuator.of_duration(setup.dead_time, SIM_DT) if setup.dead_time > 0 else IdealActuator()
         return Plant(kite, substeps=4), ActuatorChain((SaturationActuator(U_GAMMA_MAX), delay))
     act = _steering_actuator(setup)
+    steered = setup.controller is ControllerVariant.DYNAMIC_STEERING  # the set steering is the command
     if setup.plant is PlantKind.STEERED_KINEMATIC:
         params = SteeringKiteParameters(glide_ratio=kite.glide_ratio, actuator=act)
-        return SteeringKitePlant(params, steering_map=SteeringMap(V3_TURN_LAW, STEERING_LIMIT)), IdealActuator()
+        smap = None if steered else SteeringMap(V3_TURN_LAW, STEERING_LIMIT)
+        return SteeringKitePlant(params, steering_map=smap), IdealActuator()
     pm = PointMassParameters(actuator=act)
     # the point mass yaws its wing by the law without gravity (gravity acts through the forces)
     yaw = TurnLaw(V3_TURN_LAW.gain, V3_TURN_LAW.offset, 0.0, 0.0)
-    return PointMassKitePlant(pm, steering_map=SteeringMap(yaw, STEERING_LIMIT)), IdealActuator()
+    smap = None if steered else SteeringMap(yaw, STEERING_LIMIT)
+    return PointMassKitePlant(pm, steering_map=smap), IdealActuator()
 
 
 def estimator_config(setup: RealisticSetup, kite: KiteParameters) -> KalmanEstimatorConfig:
@@ -389,6 +430,22 @@ def estimator_config(setup: RealisticSetup, kite: KiteParameters) -> KalmanEstim
     )
 
 
+def dynamic_estimator_config(setup: RealisticSetup, kite: KiteParameters, config: MPFCConfig) -> DynamicEstimatorConfig:
+    """The dynamic filter of ``setup``: the controller's model, the initial wind guess off by ``wind_guess_error``."""
+    model = config.model
+    if not isinstance(model, DynamicSteeringModel):
+        raise ConfigurationError(f"the dynamic filter needs a DynamicSteeringModel, got {model!r}")
+    return DynamicEstimatorConfig(
+        model=model,
+        glide_ratio=kite.glide_ratio,
+        dt=config.dt,
+        dead_time=config.input_delay,
+        tether_length=setup.tether_length,
+        initial_wind_speed=(1.0 + setup.wind_guess_error) * setup.wind_speed,
+        sigma_q=(max(setup.noise_sigma, 1e-3),) * 3,
+    )
+
+
 @dataclass(frozen=True)
 class RealisticLoop:
     """The pieces of one realistic run (:func:`build_loop`); ``config`` is the MPFC's problem."""
@@ -399,7 +456,7 @@ class RealisticLoop:
     plant: KitePlant
     wind: WindField
     sensor: SensorChain
-    estimator: KalmanEstimator
+    estimator: Estimator
     actuator: Actuator
     phases: tuple[Phase, ...]
     q0: tuple[float, float, float]
@@ -428,7 +485,17 @@ def build_loop(
         (Noise(sigma_q=setup.noise_sigma, seed=setup.seeds[1]),),
         source=TrueOutputs(anemometer=GroundAnemometer(wind, ANEMOMETER_HEIGHT), kite=kite, airspeed=False),
     )
-    estimator = KalmanEstimator(estimator_config(setup, kite))
+    estimator: Estimator
+    if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        estimator = DynamicKalmanEstimator(dynamic_estimator_config(setup, kite, cfg))
+        sensor = SensorChain(
+            (Noise(sigma_q=setup.noise_sigma, seed=setup.seeds[1]),),
+            source=TrueOutputs(
+                anemometer=GroundAnemometer(wind, ANEMOMETER_HEIGHT), kite=kite, airspeed=False, kite_speed=True
+            ),
+        )
+    else:
+        estimator = KalmanEstimator(estimator_config(setup, kite))
     tau0 = math.pi / 2  # the crossing of the figure of eight
     ref = out_path.reference(tau0)
     q0 = (float(ref[0]) + START_OFFSET, float(ref[1]) + start_phi, float(ref[2]))

@@ -129,19 +129,27 @@ class TrueOutputs:
         Glide ratio of the kinematic airspeed.
     airspeed : bool
         Whether the airspeed channel is measured.
+    kite_speed : bool
+        Whether the kite speed over the ground is measured (the plant's ``PlantState.kite_speed``;
+        NaN if the plant does not report it). Default False.
+    steering : bool
+        Whether the actual steering is measured (the plant's ``PlantState.steering``). Default False.
     """
 
     anemometer: GroundAnemometer | None = None
     kite: KiteParameters = field(default_factory=KiteParameters)
     airspeed: bool = True
+    kite_speed: bool = False
+    steering: bool = False
 
     def __post_init__(self) -> None:
         if self.anemometer is not None and not isinstance(self.anemometer, GroundAnemometer):
             raise ConfigurationError(f"anemometer must be a GroundAnemometer or None, got {self.anemometer!r}")
         if not isinstance(self.kite, KiteParameters):
             raise ConfigurationError(f"kite must be KiteParameters, got {self.kite!r}")
-        if not isinstance(self.airspeed, bool):
-            raise ConfigurationError(f"airspeed must be True or False, got {self.airspeed!r}")
+        for name in ("airspeed", "kite_speed", "steering"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigurationError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
     def reset(self) -> None:
         """Nothing to reset."""
@@ -154,7 +162,9 @@ class TrueOutputs:
             if not math.isfinite(va):
                 va = apparent_wind_speed(state.q, state.L, reel_rate, wind, self.kite.glide_ratio)
         w = self.anemometer.measure(t) if self.anemometer is not None else np.asarray(wind, dtype=float)
-        return Measurement(t, np.array(state.q, dtype=float), float(state.L), float(reel_rate), w, va)
+        vk = float(state.kite_speed) if self.kite_speed else math.nan
+        delta = float(state.steering) if self.steering else math.nan
+        return Measurement(t, np.array(state.q, dtype=float), float(state.L), float(reel_rate), w, va, vk, delta)
 
 
 # ----------------------------------------------------------------------- chain
@@ -196,7 +206,8 @@ class SensorChain:
 
     def measure(self, t: float, state: PlantState, *, reel_rate: float, wind: NDArray[np.float64]) -> Measurement:
         """The source's measurement through the stages."""
-        y = pack(self.source.measure(t, state, reel_rate=reel_rate, wind=wind))
+        raw = self.source.measure(t, state, reel_rate=reel_rate, wind=wind)
+        y = pack(raw)
         for s in self.stages:
             y = s.apply(t, y)
-        return unpack(t, y)
+        return unpack(t, y)._replace(kite_speed=raw.kite_speed, steering=raw.steering)

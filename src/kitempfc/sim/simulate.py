@@ -569,7 +569,12 @@ def _run_loop(
                 active = idx
             meas = measure(t, state, reel_rate=z, wind=wv)
             est = estimate(meas, command=command)
-            res = step(est.q, wind=est.wind, tether_length=est.L, reel_rate=est.z)
+            extra: dict[str, float] = {}  # what the estimator knows beyond (q, L, z, wind)
+            if not math.isnan(est.kite_speed):
+                extra["kite_speed"] = est.kite_speed
+            if not math.isnan(est.steering):
+                extra["steering"] = est.steering
+            res = step(est.q, wind=est.wind, tether_length=est.L, reel_rate=est.z, **extra)
             command = res.u
             t_c = t
             if on_step is not None:

@@ -99,6 +99,8 @@ def gauss_newton_residual(ocp: OCP) -> Any:
         parts += [sq * e, sr * w[ocp.u_index[k]]]
     if cfg.terminal_penalty:
         parts.append(ca.DM(np.sqrt(np.asarray(cfg.Q_f))) * ocp.f_error(w[ocp.x_index[N]], p)[0])
+    if ocp.model_residual.numel() > 0:  # the prediction model's own terms
+        parts.append(ocp.model_residual)
     return ca.vertcat(*parts)
 
 

@@ -1,0 +1,354 @@
+r"""The dynamic steering model: the kite's air-relative flight, its steering actuator, gravity and inertia.
+
+A :class:`~kitempfc.ocp.models.PredictionModel` for kites whose steering, speed and course the paper's
+model does not predict (a real kite: a dynamic point mass with a slow steering actuator). The state
+is the *air-relative* flight of the kite in the tangent plane of the sphere::
+
+    x = (theta, phi, chi, tau, delta, u),   u_in = (u_tau, delta_set)
+
+``chi`` [rad] is the heading of the kite's velocity relative to the air in the tangent plane
+(the direction the wing points when it flies without sideslip), ``u`` [m/s] the speed of that
+air-relative velocity and ``delta`` [-] the actual steering. With the wind ``(w_N, w_E, w_r)`` at
+the kite and the reel rate ``z``, the kite's tangential velocity is ``v_t = w_t + u e_chi``:
+
+.. math::
+
+   v_N = w_N + u\cos\chi,\quad v_E = w_E + u\sin\chi,\quad
+   \dot\vartheta = v_N / L,\quad \dot\varphi = v_E / (L\cos\vartheta),\\
+   \dot\chi = c_1 v_a\delta + c_0 v_a + c_2\,g\cos\vartheta\sin\chi / \max(u, u_{min}) + b,\\
+   \dot u = (E W - u)\,v_a/\ell - k_g\,g\cos\vartheta\cos\chi - k_t (u\dot\chi)^2 / v_a,\\
+   \dot\delta = (\delta_{set} - \delta)/T_\delta,\qquad
+   v_a = \sqrt{u^2 + W^2},\ W = w_r - z.
+
+The turn law acts on the air-relative heading: the wing yaws with the steering and the airspeed,
+and the course over the ground follows it together with the crosswind, ``gamma = atan2(v_E, v_N)``
+(the model's output, of which the path error is taken). The speed law is the tangential force
+balance of a point mass with the lift-to-drag ratio ``E`` (the NLP's glide ratio), relaxing to the
+massless speed ``u = E W`` with the length ``ell = 2 m / (rho A C_D)`` [m] (the inertia), slowed by
+gravity when climbing (``k_g = 1`` for a point mass) and by the drag of turning (``k_t``). In the
+massless limit without gravity and crosswind it is the paper's speed law. Identified from a log
+(:mod:`kitempfc.experiments.identify_model`) or given by hand; ``docs/ocp.md`` has the derivation and
+the defaults' sources.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from .. import _validate as v
+from ..errors import ConfigurationError
+from ..system.model import wind_components
+from ..system.plants import InputKind
+from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, StepInputs
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from .config import MPFCConfig
+
+__all__ = ["GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
+
+#: Gravitational acceleration g [m/s^2].
+GRAVITY = 9.81
+
+
+def air_relative(q: Any, kite_speed: float, wind_ned: tuple[float, float]) -> tuple[float, float]:
+    """``(chi [rad], u [m/s])`` of a kite at ``q = (theta, phi, gamma)`` flying at ``kite_speed`` [m/s]
+    in the tangential wind ``wind_ned = (w_N, w_E)`` [m/s]."""
+    gamma = float(q[2])
+    a_n = kite_speed * math.cos(gamma) - wind_ned[0]
+    a_e = kite_speed * math.sin(gamma) - wind_ned[1]
+    return math.atan2(a_e, a_n), math.hypot(a_n, a_e)
+
+
+def ground_course(chi: Any, u: Any, w_n: Any, w_e: Any) -> tuple[Any, Any]:
+    """``(gamma [rad], v_k [m/s])``: the course and speed over the ground of the air-relative ``(chi, u)``."""
+    sym = any(isinstance(a, (ca.SX, ca.MX, ca.DM)) for a in (chi, u, w_n, w_e))
+    xp: Any = ca if sym else math
+    v_n = w_n + u * xp.cos(chi)
+    v_e = w_e + u * xp.sin(chi)
+    return xp.atan2(v_e, v_n), xp.sqrt(v_n * v_n + v_e * v_e)
+
+
+@dataclass(frozen=True)
+class DynamicSteeringModel(PredictionModel):
+    r"""The dynamic steering model (see the module docstring). Defaults: the point-mass V3.
+
+    Parameters
+    ----------
+    turn_gain : float
+        :math:`c_1` [rad/m], > 0. Default 0.179 (the V3's yaw law, ``docs/flight-data.md``).
+    turn_offset : float
+        :math:`c_0` [rad/m], finite. Default 0.0049.
+    gravity_gain : float
+        :math:`c_2` [-], finite: the gravity term of the air-relative turn. Default 0.25.
+    time_constant : float
+        :math:`T_\delta` [s], > 0: lag of the actual behind the set steering. Default 0.1 s.
+    delta_max : float
+        Bound on ``|delta_set|`` [-], ``0 < delta_max <= 1``. Default 0.35.
+    rate_max : float
+        Bound [1/s] on the change of the set steering per second, > 0, ``inf`` = none. Default 0.26 /s
+        (the V3's identified rate limit).
+    speed_length : float
+        :math:`\ell = 2m/(\rho A C_D)` [m], > 0: the inertia of the speed. Default 24.
+    gravity_speed_gain : float
+        :math:`k_g` [-], >= 0: gravity along the flight direction. Default 1.1.
+    turn_drag : float
+        :math:`k_t` [-], >= 0: the speed lost to turning. Default 0.08.
+    min_speed : float
+        :math:`u_{min}` [m/s], > 0: floor of the speed in the gravity term. Default 3.
+    speed_floor : float
+        Speed [m/s] (>= 0) below which the plan is penalised, ``w_v (u_floor - u)^2`` per second on
+        every predicted state: a soft floor that lets the controller leave the path rather than fly
+        into a stall (0: none). Default 0.
+    speed_floor_weight : float
+        :math:`w_v` [1/(m/s)^2/s] (>= 0). Default 10.
+    steering_rate_weight : float
+        Weight [s] (>= 0) of the squared rate of the set steering ``((delta_k - delta_{k-1}) / dt)^2``
+        per second, the first against the last command: smooth commands. Default 0.
+
+    The dead time of the set steering is :attr:`kitempfc.MPFCConfig.input_delay`; the lift-to-drag
+    ratio ``E`` is the controller's glide ratio (:attr:`kitempfc.KiteParameters.glide_ratio`).
+    """
+
+    turn_gain: float = 0.179
+    turn_offset: float = 0.0049
+    gravity_gain: float = 0.25
+    time_constant: float = 0.1
+    delta_max: float = 0.35
+    rate_max: float = 0.26
+    speed_length: float = 24.0
+    gravity_speed_gain: float = 1.1
+    turn_drag: float = 0.08
+    min_speed: float = 3.0
+    speed_floor: float = 0.0
+    speed_floor_weight: float = 10.0
+    steering_rate_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: float) -> None:
+            object.__setattr__(self, name, value)
+
+        put("turn_gain", v.positive("turn_gain c1", self.turn_gain, unit="rad/m"))
+        put("turn_offset", v.finite("turn_offset c0", self.turn_offset, unit="rad/m"))
+        put("gravity_gain", v.finite("gravity_gain c2", self.gravity_gain))
+        put("time_constant", v.positive("time_constant T_delta", self.time_constant, unit="s"))
+        dmax = v.positive("delta_max", self.delta_max)
+        if dmax > 1.0:
+            raise ConfigurationError(
+                f"delta_max must be at most 1 (the steering is a fraction of its full range), got {self.delta_max!r}"
+            )
+        put("delta_max", dmax)
+        try:
+            rate = float(self.rate_max)
+        except (TypeError, ValueError):
+            rate = math.nan
+        if not rate > 0:
+            raise ConfigurationError(f"rate_max must be a number > 0 [1/s] (inf = no bound), got {self.rate_max!r}")
+        put("rate_max", rate)
+        put("speed_length", v.positive("speed_length ell", self.speed_length, unit="m"))
+        put("gravity_speed_gain", v.nonnegative("gravity_speed_gain k_g", self.gravity_speed_gain))
+        put("turn_drag", v.nonnegative("turn_drag k_t", self.turn_drag))
+        put("min_speed", v.positive("min_speed", self.min_speed, unit="m/s"))
+        put("speed_floor", v.nonnegative("speed_floor", self.speed_floor, unit="m/s"))
+        put("speed_floor_weight", v.nonnegative("speed_floor_weight", self.speed_floor_weight))
+        put("steering_rate_weight", v.nonnegative("steering_rate_weight", self.steering_rate_weight, unit="s"))
+
+    @property
+    def rate_bounded(self) -> bool:
+        """Whether the set steering's rate is bounded (``rate_max`` finite)."""
+        return math.isfinite(self.rate_max)
+
+    # ------------------------------------------------------------------ PredictionModel
+    @property
+    def command_kind(self) -> InputKind:
+        return InputKind.STEERING
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return ("theta", "phi", "chi", "tau", "delta", "u")
+
+    @property
+    def extra_states(self) -> tuple[str, ...]:
+        return ("delta", "u")
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        uses_prev = self.rate_bounded or self.steering_rate_weight > 0
+        return ("steering_prev", "turn_bias") if uses_prev else ("turn_bias",)
+
+    def input_bound(self, config: MPFCConfig) -> float:
+        return self.delta_max
+
+    def _tangential(self, x: Any, p: ParameterView) -> tuple[Any, Any, Any]:
+        """``(w_N, w_E, W)``: the tangential wind and the radial apparent wind ``w_r - z`` at ``x``."""
+        w_n, w_e, w_r = wind_components(x[0], x[1], p.wind)
+        return w_n, w_e, w_r - p.reel_rate
+
+    def turn_rate(self, x: Any, p: ParameterView) -> Any:
+        """The air-relative turn rate ``chi_dot`` [rad/s] at ``x`` (CasADi or numbers)."""
+        _, _, W = self._tangential(x, p)
+        u = x[5]
+        va = ca.sqrt(u * u + W * W)
+        return (
+            self.turn_gain * va * x[4]
+            + self.turn_offset * va
+            + self.gravity_gain * GRAVITY * ca.cos(x[0]) * ca.sin(x[2]) / ca.fmax(u, self.min_speed)
+            + p.model["turn_bias"]
+        )
+
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+        w_n, w_e, W = self._tangential(x, p)
+        theta, chi, speed_u, delta = x[0], x[2], x[5], x[4]
+        va = ca.sqrt(speed_u * speed_u + W * W)
+        v_n = w_n + speed_u * ca.cos(chi)
+        v_e = w_e + speed_u * ca.sin(chi)
+        chi_dot = self.turn_rate(x, p)
+        u_dot = (
+            (p.glide_ratio * W - speed_u) * va / self.speed_length
+            - self.gravity_speed_gain * GRAVITY * ca.cos(theta) * ca.cos(chi)
+            - self.turn_drag * (speed_u * chi_dot) ** 2 / va
+        )
+        L = p.tether_length
+        return ca.vertcat(
+            v_n / L,
+            v_e / (L * ca.cos(theta)),
+            chi_dot,
+            u[0],
+            (u[1] - delta) / self.time_constant,
+            u_dot,
+        )
+
+    @property
+    def output_is_state(self) -> bool:
+        return False
+
+    def output(self, x: Any, p: ParameterView) -> Any:
+        w_n, w_e, _ = self._tangential(x, p)
+        gamma, _ = ground_course(x[2], x[5], w_n, w_e)
+        return ca.vertcat(x[0], x[1], gamma)
+
+    def output_rate(self, x: Any, xdot: Any, p: ParameterView) -> Any:
+        return ca.jtimes(self.output(x, p), x, xdot)
+
+    def stage_rows(
+        self, U: list[Any], p: ParameterView, config: MPFCConfig
+    ) -> list[tuple[str, list[Any], float, float]]:
+        if not self.rate_bounded:
+            return []
+        step = self.rate_max * config.dt
+        rows: list[Any] = []
+        prev = p.model["steering_prev"]
+        for uk in U:
+            rows.append(uk[1] - prev)
+            prev = uk[1]
+        return [("steering-rate", rows, -step, step)]
+
+    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: MPFCConfig) -> list[Any]:
+        out: list[Any] = []
+        dt = config.dt
+        if self.speed_floor > 0 and self.speed_floor_weight > 0:
+            scale = math.sqrt(dt * self.speed_floor_weight)
+            out += [scale * ca.fmax(0.0, self.speed_floor - x[5]) for x in X[1:]]
+        if self.steering_rate_weight > 0:
+            scale = math.sqrt(dt * self.steering_rate_weight) / dt
+            prev = p.model["steering_prev"]
+            for uk in U:
+                out.append(scale * (uk[1] - prev))
+                prev = uk[1]
+        return out
+
+    def reference_inputs(self, X: FloatArray, x0: FloatArray, dt: float) -> FloatArray:
+        X[:, 4] = x0[4]
+        X[:, 5] = x0[5]
+        return np.full(X.shape[0] - 1, x0[4])
+
+    def tracker(self, config: MPFCConfig) -> ModelTracker:
+        return _DynamicTracker(self, config)
+
+
+class _DynamicTracker(ModelTracker):
+    """The air-relative state of the estimate, the actual steering and speed between steps, the last command."""
+
+    def __init__(self, model: DynamicSteeringModel, config: MPFCConfig) -> None:
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self.delta: float | None = None  # the actual steering predicted for the next step
+        self.speed: float | None = None  # the air-relative speed predicted for the next step
+        self.last_command = 0.0
+
+    def _wind_ned(self, inputs: StepInputs) -> tuple[float, float, float]:
+        q = inputs.q
+        w_n, w_e, w_r = wind_components(float(q[0]), float(q[1]), (float(inputs.wind[0]), float(inputs.wind[1])))
+        return float(w_n), float(w_e), float(w_r) - inputs.reel_rate
+
+    def state(self, inputs: StepInputs) -> FloatArray:
+        q = inputs.q
+        w_n, w_e, _ = self._wind_ned(inputs)
+        if math.isfinite(inputs.kite_speed):
+            chi, u = air_relative(q, inputs.kite_speed, (w_n, w_e))
+        elif self.speed is not None:  # no measured speed: the one predicted at the last step
+            u = self.speed
+            chi = _chi_of_course(float(q[2]), u, w_n, w_e)
+        else:  # nor a prediction: the paper's speed at the estimate
+            chi, u = air_relative(q, max(inputs.speed * inputs.tether_length, 1.0), (w_n, w_e))
+        if math.isfinite(inputs.steering):
+            self.delta = inputs.steering
+        delta = 0.0 if self.delta is None else self.delta
+        return np.array([q[0], q[1], chi, inputs.tau, delta, u])
+
+    def parameters(self) -> dict[str, float]:
+        out = {"turn_bias": 0.0}
+        if "steering_prev" in self.model.parameter_names:
+            out["steering_prev"] = self.last_command
+        return out
+
+    def commanded(self, x: FloatArray, command: float, acting: tuple[float, float], advance: Any) -> None:
+        self.last_command = command
+        out = advance(x, acting)
+        delta, u = float(out[4]), float(out[5])
+        self.delta = delta if math.isfinite(delta) else float(x[4])
+        self.speed = u if math.isfinite(u) and u > 0 else float(x[5])
+
+    def angular_speed(self, x: FloatArray, inputs: StepInputs) -> float | None:
+        w_n, w_e, _ = wind_components(float(x[0]), float(x[1]), (float(inputs.wind[0]), float(inputs.wind[1])))
+        _, vk = ground_course(float(x[2]), float(x[5]), float(w_n), float(w_e))
+        return vk / inputs.tether_length
+
+    def straight(self, inputs: StepInputs) -> float:
+        return self.from_heading_rate(0.0, inputs)
+
+    def from_heading_rate(self, u_gamma: float, inputs: StepInputs) -> float:
+        """The steering of the air-relative turn rate ``u_gamma`` at the step's state (clipped)."""
+        m = self.model
+        x = self.state_at(inputs)
+        _, _, W = self._wind_ned(inputs)
+        va = math.hypot(float(x[5]), W)
+        if not va > 0:
+            return 0.0
+        rest = m.turn_offset * va + m.gravity_gain * GRAVITY * math.cos(x[0]) * math.sin(x[2]) / max(x[5], m.min_speed)
+        delta = (u_gamma - rest) / (m.turn_gain * va)
+        if not math.isfinite(delta):
+            return 0.0
+        return min(max(delta, -m.delta_max), m.delta_max)
+
+    def state_at(self, inputs: StepInputs) -> FloatArray:
+        """The augmented state of ``inputs`` without updating the tracker."""
+        saved = (self.delta, self.speed)
+        try:
+            return self.state(inputs)
+        finally:
+            self.delta, self.speed = saved
+
+
+def _chi_of_course(gamma: float, u: float, w_n: float, w_e: float) -> float:
+    """The air-relative heading whose ground course is ``gamma`` at the air-relative speed ``u`` [m/s]."""
+    # v_t = w_t + u e_chi must point along gamma: the component of w_t across gamma is cancelled by u
+    cross = -w_n * math.sin(gamma) + w_e * math.cos(gamma)
+    ratio = max(-1.0, min(1.0, -cross / max(u, 1e-9)))
+    return gamma + math.asin(ratio)

@@ -1,0 +1,501 @@
+r"""An extended Kalman filter for the dynamic steering model: state, actual steering, speed and wind.
+
+:class:`DynamicKalmanEstimator` is an :class:`~kitempfc.sim.interfaces.Estimator` for controllers
+that predict with :class:`~kitempfc.ocp.dynamic_steering.DynamicSteeringModel`. Filter state::
+
+    x = (theta, phi, chi, u, delta, w)
+
+the air-relative heading ``chi`` [rad] and speed ``u`` [m/s] of the model, the actual steering
+``delta`` [-] and the effective wind speed ``w`` [m/s] at the kite along the low-passed direction
+``psi`` of the ground anemometer (the wind vector ``w (cos psi, sin psi)``). Process model: the
+dynamic steering model over one sample ``dt`` (classical RK4, :attr:`DynamicEstimatorConfig.substeps`
+sub-steps) driven by the set steering that acts on the kite over that sample — the controller's
+command ``dead_time`` earlier, kept in a buffer — with the measured tether length and reel rate;
+``w`` is a random walk. Discrete process noise ``Q_d = diag(q_i^2) dt``.
+
+Measurements (each when finite): ``theta``, ``phi``, the course ``gamma = atan2(v_E, v_N)`` (its
+innovation wrapped), the kite speed over the ground ``|v_t|`` (a GPS) and the airspeed
+``sqrt(u^2 + (w_r - z)^2)`` (a Pitot tube); the measured actual steering, if the sensor reports
+it, replaces ``delta``. The output functions are differentiated exactly (CasADi). The estimate
+handed to the controller carries the course, the kite speed and the actual steering besides
+``(theta, phi)``, the wind vector, ``L`` and ``z``; it is always finite and inside Q (the state is
+projected: ``theta``, ``phi`` inside Q with a margin, ``u >= 1 m/s``, ``|delta| <= 1``, ``w >= 0``).
+A filter whose state or covariance is no longer finite is restarted from the measurement
+(:attr:`DynamicKalmanEstimator.resets`). Consistency (NEES, NIS): ``tests/test_dynamic_estimator.py``
+and ``docs/estimation.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import _validate as v
+from ..errors import ConfigurationError
+from ..ocp.dynamic_steering import GRAVITY, DynamicSteeringModel, air_relative
+from ..system.model import wind_components, wrap_angle
+from .estimator_config import FilterUpdate
+from .estimators import _make_ekf, _reading
+from .interfaces import Estimate, Measurement
+
+__all__ = ["DynamicEstimatorConfig", "DynamicKalmanEstimator"]
+
+#: Names of the filter state.
+STATE = ("theta", "phi", "chi", "u", "delta", "w")
+#: Names of the measurement rows.
+ROWS = ("theta", "phi", "gamma", "kite_speed", "airspeed")
+
+
+def _positive_tuple(name: str, value: Any, size: int, unit: str) -> tuple[float, ...]:
+    arr = v.vector(name, value, size)
+    if not np.all(arr > 0):
+        raise ConfigurationError(f"{name} must be {size} numbers > 0 [{unit}], got {tuple(arr)}")
+    return tuple(float(a) for a in arr)
+
+
+@dataclass(frozen=True)
+class DynamicEstimatorConfig:
+    r"""Configuration of :class:`DynamicKalmanEstimator` (frozen, validated, hashable).
+
+    Parameters
+    ----------
+    model : DynamicSteeringModel
+        The process model (the controller's, normally).
+    glide_ratio : float
+        ``E`` [-] of the speed law (> 0).
+    dt : float
+        Sample time [s] (> 0): the controller's.
+    dead_time : float
+        Dead time [s] of the set steering, a whole multiple ``d dt`` (``0 <= d <= 1000``).
+    tether_length : float
+        Tether length [m] until one is measured (> 0).
+    initial_wind_speed : float
+        Initial effective wind speed [m/s] (>= 0).
+    initial_wind_direction : float
+        Direction [rad] the wind blows towards, until the first anemometer reading.
+    sigma_q : tuple of 3 float
+        Measurement noise of ``(theta, phi, gamma)`` [rad] (> 0).
+    sigma_kite_speed, sigma_airspeed : float
+        Measurement noise of the kite speed and the airspeed [m/s] (> 0).
+    process_densities : tuple of 5 float
+        Spectral densities of the process noise on ``(theta, phi, chi, u, delta)``
+        [rad/sqrt(s), rad/sqrt(s), rad/sqrt(s), m/s/sqrt(s), 1/sqrt(s)] (> 0).
+    process_wind : float
+        Spectral density of the random walk of ``w`` [m/s/sqrt(s)] (> 0).
+    initial_sigmas : tuple of 6 float
+        Initial standard deviations of the state (> 0), for the entries not started from a measurement.
+    direction_time_constant : float
+        Time constant [s] of the low pass of the anemometer's direction (>= 0; 0: the latest).
+    substeps : int
+        RK4 sub-steps per sample (>= 1).
+    q_margin : float
+        Margin [rad] kept from the boundary of Q (> 0).
+    """
+
+    model: DynamicSteeringModel = field(default_factory=DynamicSteeringModel)
+    glide_ratio: float = 4.19
+    dt: float = 0.2
+    dead_time: float = 0.0
+    tether_length: float = 300.0
+    initial_wind_speed: float = 10.0
+    initial_wind_direction: float = 0.0
+    sigma_q: tuple[float, float, float] = (0.005, 0.005, 0.02)
+    sigma_kite_speed: float = 0.5
+    sigma_airspeed: float = 1.0
+    process_densities: tuple[float, float, float, float, float] = (0.002, 0.002, 0.1, 1.5, 0.02)
+    process_wind: float = 0.5
+    initial_sigmas: tuple[float, float, float, float, float, float] = (0.05, 0.05, 0.3, 5.0, 0.1, 3.0)
+    direction_time_constant: float = 5.0
+    substeps: int = 2
+    q_margin: float = 1e-3
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        if not isinstance(self.model, DynamicSteeringModel):
+            raise ConfigurationError(f"model must be a kitempfc DynamicSteeringModel, got {self.model!r}")
+        put(self, "glide_ratio", v.positive("glide_ratio", self.glide_ratio))
+        put(self, "dt", v.positive("estimator dt", self.dt, unit="s"))
+        delay = v.nonnegative("estimator dead_time", self.dead_time, unit="s")
+        d = round(delay / self.dt)
+        if abs(delay - d * self.dt) > 1e-9 * max(1.0, delay) or d > 1000:
+            raise ConfigurationError(
+                f"estimator dead_time must be a whole multiple d * dt of the sample time dt = {self.dt} s "
+                f"with 0 <= d <= 1000, got {self.dead_time!r} s"
+            )
+        put(self, "dead_time", d * self.dt)
+        put(self, "tether_length", v.positive("tether_length", self.tether_length, unit="m"))
+        put(self, "initial_wind_speed", v.nonnegative("initial_wind_speed", self.initial_wind_speed, unit="m/s"))
+        put(self, "initial_wind_direction", v.finite("initial_wind_direction", self.initial_wind_direction, unit="rad"))
+        put(self, "sigma_q", _positive_tuple("sigma_q", self.sigma_q, 3, "rad"))
+        put(self, "sigma_kite_speed", v.positive("sigma_kite_speed", self.sigma_kite_speed, unit="m/s"))
+        put(self, "sigma_airspeed", v.positive("sigma_airspeed", self.sigma_airspeed, unit="m/s"))
+        put(self, "process_densities", _positive_tuple("process_densities", self.process_densities, 5, "per sqrt(s)"))
+        put(self, "process_wind", v.positive("process_wind", self.process_wind, unit="m/s/sqrt(s)"))
+        put(self, "initial_sigmas", _positive_tuple("initial_sigmas", self.initial_sigmas, 6, "state units"))
+        put(
+            self,
+            "direction_time_constant",
+            v.nonnegative("direction_time_constant", self.direction_time_constant, unit="s"),
+        )
+        put(self, "substeps", v.positive_int("substeps", self.substeps))
+        margin = v.positive("q_margin", self.q_margin, unit="rad")
+        if margin >= 0.5:
+            raise ConfigurationError(f"q_margin must be < 0.5 rad, got {self.q_margin!r}")
+        put(self, "q_margin", margin)
+
+    @property
+    def delay_samples(self) -> int:
+        """The dead time in samples."""
+        return round(self.dead_time / self.dt)
+
+    def replace(self, **changes: Any) -> DynamicEstimatorConfig:
+        """A copy with some fields changed (validated again)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            allowed = ", ".join(f.name for f in dataclasses.fields(self))
+            raise ConfigurationError(f"DynamicEstimatorConfig has no field(s) {unknown}; fields: {allowed}")
+        return dataclasses.replace(self, **changes)
+
+
+def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Function]:
+    """The RK4 transition ``(x, p) -> (x+, dx+/dx)`` and the outputs ``(x, p) -> (y, dy/dx)``.
+
+    ``p = (delta_set, psi, L, z, dt)``; ``y = (theta, phi, gamma, kite speed, airspeed)``.
+    """
+    m = cfg.model
+    E = cfg.glide_ratio
+    x = ca.SX.sym("x", 6)
+    p = ca.SX.sym("p", 5)
+    dset, psi, length, z, h = p[0], p[1], p[2], p[3], p[4]
+
+    def parts(xx: Any) -> tuple[Any, Any, Any, Any]:
+        wind = ca.vertcat(xx[5] * ca.cos(psi), xx[5] * ca.sin(psi))
+        w_n, w_e, w_r = wind_components(xx[0], xx[1], wind)
+        return w_n, w_e, w_r - z, ca.sqrt(xx[3] * xx[3] + (w_r - z) ** 2 + 1e-12)
+
+    def rhs(xx: Any) -> Any:
+        w_n, w_e, W, va = parts(xx)
+        theta, chi, u, delta = xx[0], xx[2], xx[3], xx[4]
+        chi_dot = (
+            m.turn_gain * va * delta
+            + m.turn_offset * va
+            + m.gravity_gain * GRAVITY * ca.cos(theta) * ca.sin(chi) / ca.fmax(u, m.min_speed)
+        )
+        u_dot = (
+            (E * W - u) * va / m.speed_length
+            - m.gravity_speed_gain * GRAVITY * ca.cos(theta) * ca.cos(chi)
+            - m.turn_drag * (u * chi_dot) ** 2 / va
+        )
+        v_n = w_n + u * ca.cos(chi)
+        v_e = w_e + u * ca.sin(chi)
+        return ca.vertcat(
+            v_n / length,
+            v_e / (length * ca.cos(theta)),
+            chi_dot,
+            u_dot,
+            (dset - delta) / m.time_constant,
+            0.0,
+        )
+
+    step = h / cfg.substeps
+    xk = x
+    for _ in range(cfg.substeps):
+        k1 = rhs(xk)
+        k2 = rhs(xk + step / 2 * k1)
+        k3 = rhs(xk + step / 2 * k2)
+        k4 = rhs(xk + step * k3)
+        xk = xk + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    transition = ca.Function("dyn_est_transition", [x, p], [xk, ca.jacobian(xk, x)])
+    w_n, w_e, _, va = parts(x)
+    v_n = w_n + x[3] * ca.cos(x[2])
+    v_e = w_e + x[3] * ca.sin(x[2])
+    y = ca.vertcat(x[0], x[1], ca.atan2(v_e, v_n), ca.sqrt(v_n * v_n + v_e * v_e + 1e-12), va)
+    outputs = ca.Function("dyn_est_outputs", [x, p], [y, ca.jacobian(y, x)])
+    return transition, outputs
+
+
+@dataclass(frozen=True)
+class DynamicKalmanEstimator:
+    """Extended Kalman filter of the dynamic steering model's state and the effective wind; an ``Estimator``.
+
+    The field is the configuration (compared, hashed); the filter's run state is rebuilt by
+    :meth:`reset`. Besides :meth:`estimate`: :attr:`state`, :attr:`covariance`,
+    :attr:`last_update`, :attr:`resets`, :attr:`wind_direction`.
+    """
+
+    config: DynamicEstimatorConfig = field(default_factory=DynamicEstimatorConfig)
+    _transition: ca.Function = field(init=False, repr=False, compare=False)
+    _outputs: ca.Function = field(init=False, repr=False, compare=False)
+    _run: dict[str, Any] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, DynamicEstimatorConfig):
+            raise ConfigurationError(
+                f"DynamicKalmanEstimator config must be a DynamicEstimatorConfig, got {self.config!r}"
+            )
+        transition, outputs = _build_functions(self.config)
+        object.__setattr__(self, "_transition", transition)
+        object.__setattr__(self, "_outputs", outputs)
+        self.reset()
+
+    # ------------------------------------------------------------ run state
+    def reset(self) -> None:
+        """Forget the filter: the next measurement initialises it."""
+        cfg = self.config
+        object.__setattr__(
+            self,
+            "_run",
+            {
+                "kf": None,
+                "t": math.nan,
+                "pending": deque([0.0] * cfg.delay_samples),
+                "dir": np.array([math.cos(cfg.initial_wind_direction), math.sin(cfg.initial_wind_direction)]),
+                "dir_seen": False,
+                "L": cfg.tether_length,
+                "z": 0.0,
+                "resets": 0,
+                "update": FilterUpdate(math.nan, (), np.zeros(0), np.zeros((0, 0)), math.nan),
+            },
+        )
+
+    @property
+    def resets(self) -> int:
+        """Restarts of a diverged filter since :meth:`reset`."""
+        return int(self._run["resets"])
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """Filter state ``(theta, phi, chi, u, delta, w)`` after the latest sample (a copy; NaN before the first)."""
+        kf = self._run["kf"]
+        return np.full(6, math.nan) if kf is None else np.array(kf.x, dtype=float)
+
+    @property
+    def covariance(self) -> NDArray[np.float64]:
+        """Filter covariance after the latest sample (a copy; NaN before the first)."""
+        kf = self._run["kf"]
+        return np.full((6, 6), math.nan) if kf is None else np.array(kf.P, dtype=float)
+
+    @property
+    def last_update(self) -> FilterUpdate:
+        """The measurement update of the latest sample (rows index :data:`ROWS`)."""
+        update: FilterUpdate = self._run["update"]
+        return update
+
+    @property
+    def wind_direction(self) -> float:
+        """The low-passed wind direction ``psi`` [rad]."""
+        d = self._run["dir"]
+        return math.atan2(float(d[1]), float(d[0]))
+
+    # ------------------------------------------------------------- helpers
+    def _params(self, dset: float) -> NDArray[np.float64]:
+        run = self._run
+        return np.array([dset, self.wind_direction, run["L"], run["z"], self.config.dt])
+
+    def _project(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        mrg = self.config.q_margin
+        x[0] = min(max(x[0], mrg), math.pi / 2 - mrg)
+        x[1] = min(max(x[1], -math.pi / 2 + mrg), math.pi / 2 - mrg)
+        x[3] = max(x[3], 1.0)
+        x[4] = min(max(x[4], -1.0), 1.0)
+        x[5] = max(x[5], 0.0)
+        return x
+
+    def _wind_direction_update(self, wind: NDArray[np.float64]) -> None:
+        run = self._run
+        if wind.shape != (2,) or not np.all(np.isfinite(wind)):
+            return
+        norm = float(np.hypot(wind[0], wind[1]))
+        if norm < 1e-6:
+            return
+        unit = wind / norm
+        tc = self.config.direction_time_constant
+        if not run["dir_seen"] or tc == 0.0:
+            d = unit
+        else:
+            alpha = self.config.dt / (tc + self.config.dt)
+            d = (1.0 - alpha) * run["dir"] + alpha * unit
+            n = float(np.hypot(d[0], d[1]))
+            d = unit if n < 1e-9 else d / n
+        run["dir"], run["dir_seen"] = d, True
+
+    def _healthy(self, kf: Any) -> bool:
+        return bool(np.all(np.isfinite(kf.x)) and np.all(np.isfinite(kf.P)) and np.all(np.diag(kf.P) >= 0.0))
+
+    def _start(self, m: _Reading, previous: NDArray[np.float64] | None) -> Any:
+        """A filter started at the measurement (course and kite speed give ``chi``, ``u``), else ``previous``."""
+        cfg = self.config
+        kf = _make_ekf(6, self._transition)
+        kf.dim_z = 5
+        base = previous if previous is not None else np.array([math.pi / 4, 0.0, 0.0, 20.0, 0.0, 0.0])
+        w = cfg.initial_wind_speed if previous is None else float(base[5])
+        wind = w * self._run["dir"]
+        q = m.q
+        theta = q[0] if math.isfinite(q[0]) else base[0]
+        phi = q[1] if math.isfinite(q[1]) else base[1]
+        chi, u = float(base[2]), float(base[3])
+        if math.isfinite(q[2]):
+            w_n, w_e, w_r = wind_components(theta, phi, (float(wind[0]), float(wind[1])))
+            vk = (
+                m.kite_speed if math.isfinite(m.kite_speed) else cfg.glide_ratio * max(float(w_r) - self._run["z"], 1.0)
+            )
+            chi, u = air_relative((theta, phi, q[2]), vk, (float(w_n), float(w_e)))
+        delta = m.steering if math.isfinite(m.steering) else (0.0 if previous is None else float(base[4]))
+        kf.x = self._project(np.array([theta, phi, chi, u, delta, w], dtype=float))
+        sig = list(cfg.initial_sigmas)
+        for i in (0, 1):
+            if math.isfinite(q[i]):
+                sig[i] = cfg.sigma_q[i]
+        kf.P = np.diag(np.square(sig))
+        kf.Q = np.diag(np.square([*cfg.process_densities, cfg.process_wind])) * cfg.dt
+        return kf
+
+    # ----------------------------------------------------------- the filter
+    def estimate(self, measurement: Measurement, *, command: NDArray[np.float64] | None) -> Estimate:
+        """Predict with the set steering acting over the last sample, update with the valid measurements.
+
+        Raises
+        ------
+        ConfigurationError
+            If the measurement is malformed, the time since the previous one is not ``dt``, or
+            ``command`` is not two finite numbers.
+        """
+        cfg, run = self.config, self._run
+        m = _Reading.of(measurement)
+        dset = 0.0
+        if command is not None:
+            c = np.asarray(command, dtype=float).reshape(-1)
+            if c.size != 2 or not np.all(np.isfinite(c)):
+                raise ConfigurationError(f"command must be two finite numbers (u_tau, delta_set), got {command!r}")
+            dset = float(c[1])
+        acting = dset
+        if cfg.delay_samples:
+            run["pending"].append(dset)
+            acting = run["pending"].popleft()
+        kf: Any = run["kf"]
+        if kf is not None:
+            gap = m.t - run["t"]
+            if abs(gap - cfg.dt) > 1e-6 * cfg.dt:
+                raise ConfigurationError(
+                    f"measurements must arrive every dt = {cfg.dt} s (the estimator's sample time), "
+                    f"got {gap!r} s between t = {run['t']!r} and t = {m.t!r}"
+                )
+            kf.predict(u=self._params(acting))
+            kf.x = self._project(np.asarray(kf.x, dtype=float).reshape(-1))
+        run["t"] = m.t
+        self._wind_direction_update(m.wind)
+        if math.isfinite(m.L) and m.L > 0.0:
+            run["L"] = m.L
+        if math.isfinite(m.z):
+            run["z"] = m.z
+        if kf is None or not self._healthy(kf):
+            if kf is not None:
+                run["resets"] += 1
+            kf = self._start(m, None if kf is None else _finite_or_none(kf.x))
+            run["kf"] = kf
+            run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+        else:
+            self._update(kf, m)
+            if not self._healthy(kf):
+                run["resets"] += 1
+                kf = self._start(m, _finite_or_none(kf.x_prior))
+                run["kf"] = kf
+        return self._estimate(kf.x)
+
+    def _estimate(self, x: NDArray[np.float64]) -> Estimate:
+        run = self._run
+        out, _ = self._outputs(x, self._params(0.0))
+        y = np.asarray(out, dtype=float).reshape(-1)
+        gamma = float(y[2]) if math.isfinite(float(y[2])) else float(x[2])
+        kite_speed = float(y[3]) if math.isfinite(float(y[3])) and y[3] > 0 else math.nan
+        return Estimate(
+            np.array([x[0], x[1], gamma], dtype=float),
+            float(run["L"]),
+            float(run["z"]),
+            float(x[5]) * run["dir"].copy(),
+            kite_speed=kite_speed,
+            steering=float(x[4]),
+        )
+
+    def _update(self, kf: Any, m: _Reading) -> None:
+        """Joseph-form update with the valid rows; the course innovation wrapped."""
+        cfg = self.config
+        if math.isfinite(m.steering):  # a measured actual steering replaces the state's
+            kf.x[4] = m.steering
+        values = (m.q[0], m.q[1], m.q[2], m.kite_speed, m.airspeed)
+        sigmas = (*cfg.sigma_q, cfg.sigma_kite_speed, cfg.sigma_airspeed)
+        rows = [i for i, val in enumerate(values) if math.isfinite(val)]
+        if not rows:
+            self._run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            return
+        y_all, jac = self._outputs(kf.x, self._params(0.0))
+        hx = np.asarray(y_all, dtype=float).reshape(-1)[rows]
+        H = np.asarray(jac, dtype=float)[rows]
+        z = np.array([values[i] for i in rows], dtype=float)
+        wrap_row = rows.index(2) if 2 in rows else -1
+
+        def residual(zz: NDArray[np.float64], pred: NDArray[np.float64]) -> NDArray[np.float64]:
+            res = np.asarray(zz, dtype=float) - np.asarray(pred, dtype=float)
+            if wrap_row >= 0:
+                res[wrap_row] = wrap_angle(float(res[wrap_row]))
+            return res
+
+        R = np.diag(np.square([sigmas[i] for i in rows]))
+        kf.dim_z = len(rows)
+        try:
+            kf.update(z, lambda _x: H, lambda _x: hx, R=R, residual=residual)
+        except np.linalg.LinAlgError:
+            kf.x = np.full(6, math.nan)
+            return
+        kf.x = self._project(np.asarray(kf.x, dtype=float).reshape(-1))
+        y = np.asarray(kf.y, dtype=float).reshape(-1)
+        S = np.asarray(kf.S, dtype=float)
+        nis = float(y @ np.asarray(kf.SI, dtype=float) @ y)
+        self._run["update"] = FilterUpdate(m.t, tuple(rows), y, S, nis)
+
+
+@dataclass(frozen=True)
+class _Reading:
+    """A validated measurement: NaN where a channel has no value."""
+
+    t: float
+    q: NDArray[np.float64]
+    L: float
+    z: float
+    wind: NDArray[np.float64]
+    airspeed: float
+    kite_speed: float
+    steering: float
+
+    @staticmethod
+    def of(m: Measurement) -> _Reading:
+        t = v.finite("measurement time t", m.t, unit="s")
+        try:
+            q = np.asarray(m.q, dtype=float).reshape(-1)
+            wind = np.asarray(m.wind, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"measurement q and wind must be real arrays, got {m.q!r}, {m.wind!r}") from exc
+        if q.size != 3:
+            raise ConfigurationError(f"measurement q must have 3 entries (theta, phi, gamma), got {q.size}")
+        return _Reading(
+            t=t,
+            q=q,
+            L=_reading("measurement L", m.L, "m"),
+            z=_reading("measurement z", m.z, "m/s"),
+            wind=wind,
+            airspeed=_reading("measurement airspeed", m.airspeed, "m/s"),
+            kite_speed=_reading("measurement kite_speed", m.kite_speed, "m/s"),
+            steering=_reading("measurement steering", m.steering, "-"),
+        )
+
+
+def _finite_or_none(x: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    x = np.asarray(x, dtype=float).reshape(-1)
+    return x if np.all(np.isfinite(x)) else None
