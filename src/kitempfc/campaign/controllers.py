@@ -40,18 +40,34 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..system.model import KiteParameters
 from ..system.paths import Path
+from ._parse import Options
 
 if TYPE_CHECKING:
     from ..control.types import ClosedLoopController
-    from .spec import ControllerSpec
 
 __all__ = [
     "ControllerSetup",
+    "ControllerSpec",
     "cached_controller",
     "controller_names",
     "limited_backend",
     "register_controller",
 ]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller to compare: ``label`` (the results' ``controller`` column), registered ``kind``, options.
+
+    ``config``: fields of :class:`~kitempfc.ocp.MPFCConfig`; ``solver``: fields of the
+    kind's solver options; ``options``: further keywords of the controller's factory.
+    """
+
+    label: str
+    kind: str
+    config: Options = ()
+    solver: Options = ()
+    options: Options = ()
 
 
 @dataclass(frozen=True)
@@ -64,7 +80,7 @@ class ControllerSetup:
 
 
 #: ``factory(spec, setup) -> controller``
-ControllerFactory = Callable[["ControllerSpec", ControllerSetup], "ClosedLoopController"]
+ControllerFactory = Callable[[ControllerSpec, ControllerSetup], "ClosedLoopController"]
 
 _REGISTRY: dict[str, ControllerFactory] = {}
 

@@ -23,7 +23,7 @@ from ..analysis.metrics import DEFAULT_DWELL, DEFAULT_TOL
 from ..errors import ConfigurationError
 from ._parse import MAX_RUNS, Options, Table, number, option_value, options, text, whole
 from .components import ComponentKind, component_names, has_component
-from .controllers import controller_names
+from .controllers import ControllerSpec, controller_names
 from .faults import FaultConfig
 from .metrics import ALWAYS_KEPT, DEFAULT_METRICS, METRICS
 from .variations import Target, TargetKind, Variation, VariationKind, parse_variation
@@ -68,21 +68,6 @@ class ComponentSpec:
     kind: ComponentKind
     name: str
     params: Options = ()
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A controller to compare: ``label`` (the results' ``controller`` column), registered ``kind``, options.
-
-    ``config``: fields of :class:`~kitempfc.ocp.MPFCConfig`; ``solver``: fields of the
-    kind's solver options; ``options``: further keywords of the controller's factory.
-    """
-
-    label: str
-    kind: str
-    config: Options = ()
-    solver: Options = ()
-    options: Options = ()
 
 
 @dataclass(frozen=True)
