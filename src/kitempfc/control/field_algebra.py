@@ -7,13 +7,11 @@ leading array dimensions (see ``docs/field.md`` for the derivation).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from .field import FieldProblem
+from .field_data import FieldProblem
 
 FloatArray = NDArray[np.float64]
 
