@@ -21,7 +21,14 @@ from kitempfc.data.replay import (
     sample_replay_model,
 )
 from kitempfc.errors import ConfigurationError, KiteMPFCError
-from kitempfc.sim.scenarios import EXTENSION_SCENARIOS, SCENARIOS, get_scenario, scenario_names
+from kitempfc.sim.scenarios import (
+    EXTENSION_DOCS,
+    EXTENSION_SCENARIOS,
+    SCENARIOS,
+    get_scenario,
+    register_scenario,
+    scenario_names,
+)
 
 LAW = TurnLaw(gain=0.15, offset=0.003, gravity=0.3, delay_s=1.0)
 MODEL = ReplayModel(2.5, 0.24, LAW, 0.35, 1.0, fit_cycles=(1,))
@@ -122,6 +129,17 @@ def test_flight_replay_is_registered_lazily() -> None:
     sc = get_scenario("flight-replay")
     assert sc.config.input_delay == pytest.approx(1.0)
     assert sc.config.horizon * sc.config.dt > sc.config.input_delay
+    assert EXTENSION_DOCS["flight-replay"] == "docs/flight-data.md"
+
+
+def test_register_scenario_refuses_the_papers_names_and_bad_builders() -> None:
+    with pytest.raises(ConfigurationError, match="one of the paper's"):
+        register_scenario("nominal", lambda: SCENARIOS["nominal"], docs="docs/x.md")
+    with pytest.raises(ConfigurationError, match="must be callable"):
+        register_scenario("another", "not callable", docs="docs/x.md")  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="non-empty string"):
+        register_scenario("", lambda: SCENARIOS["nominal"], docs="docs/x.md")
+    assert "another" not in EXTENSION_SCENARIOS
 
 
 #: Bound on the replay's median distance to the path after convergence [rad]: the real kite's median

@@ -8,11 +8,13 @@ from .control.mpfc import MPFController
 from .control.tracking import TrackingController, TrackingOptions
 from .control.types import StepEvent, StepEventKind, StepResult
 from .control.wind_frame import PathFrame, WindFrameController, WindFrameOptions
+from .data import replay as _replay
 from .embedded.backend import CSolverOptions
 from .embedded.export import export_c
 from .errors import ConfigurationError, KiteMPFCError, PathAssumptionError, SolverError, StateError
 from .ocp import OCP, MPFCConfig
 from .ocp.steering import AirspeedModel, SteeringModel
+from .sim import realistic_scenarios as _realistic_scenarios
 from .sim.components import (
     ActuatorChain,
     DelayActuator,
@@ -45,6 +47,9 @@ from .system.windfield import (
     MannTurbulence,
     PowerLawProfile,
 )
+
+# imported for their registrations: the extension scenarios (kitempfc.sim.scenarios.register_scenario)
+del _replay, _realistic_scenarios
 
 __version__ = "0.1.0"
 

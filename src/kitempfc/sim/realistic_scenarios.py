@@ -16,7 +16,7 @@ from .realistic import (
     phases_of,
     run_setup,
 )
-from .scenarios import Scenario
+from .scenarios import Scenario, register_scenario
 from .simulate import SimulationResult
 
 __all__ = ["RealisticScenario", "realistic_scenarios"]
@@ -72,3 +72,14 @@ def realistic_scenarios() -> dict[str, RealisticScenario]:
             pumping,
         ),
     }
+
+
+def _named(name: str) -> Callable[[], Scenario]:
+    def build() -> Scenario:
+        return realistic_scenarios()[name]
+
+    return build
+
+
+register_scenario("realistic-figure8", _named("realistic-figure8"), docs="docs/robustness.md")
+register_scenario("realistic-pumping", _named("realistic-pumping"), docs="docs/robustness.md")

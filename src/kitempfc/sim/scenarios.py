@@ -19,6 +19,8 @@ realistic-*    (extension) the point-mass V3 through sensors, a Kalman filter an
                actuator: ``realistic-figure8``, ``realistic-pumping`` (:mod:`kitempfc.sim.realistic_scenarios`)
 ============== ==================================================================
 
+The extensions are registered (:func:`register_scenario`) by the modules that define them.
+
 The reel-in phase is half as long as the reel-out phase so that the tether
 returns to its initial length (100 m -> 120 m -> 100 m) every cycle.
 """
@@ -26,8 +28,9 @@ returns to its initial length (100 m -> 120 m -> 100 m) every cycle.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, KeysView, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -48,6 +51,7 @@ __all__ = [
     "SCENARIOS",
     "Scenario",
     "get_scenario",
+    "register_scenario",
     "run_scenario",
     "scenario_names",
 ]
@@ -193,21 +197,20 @@ def _build() -> dict[str, Scenario]:
     return {s.name: s for s in scenarios}
 
 
-def _flight_replay() -> Scenario:
-    from ..data.replay import flight_replay_scenario
-
-    return flight_replay_scenario()
-
-
 class _Registry(Mapping[str, Scenario]):
     """Named scenarios. Iteration (and so ``kitempfc list`` and ``reproduce``) gives the paper's
-    scenarios; the extensions built from data (``lazy``) are found by name and built at their first
-    look-up (their names: :data:`EXTENSION_SCENARIOS`)."""
+    scenarios; the extensions (:meth:`register`) are found by name and built at their first
+    look-up."""
 
-    def __init__(self, eager: dict[str, Scenario], lazy: dict[str, Callable[[], Scenario]]) -> None:
+    def __init__(self, eager: dict[str, Scenario]) -> None:
         self._built = dict(eager)
-        self._lazy = dict(lazy)
+        self._lazy: dict[str, Callable[[], Scenario]] = {}
         self._order = list(eager)
+
+    def register(self, name: str, build: Callable[[], Scenario]) -> None:
+        """Make ``name`` an extension built by ``build()`` at its next look-up."""
+        self._lazy[name] = build
+        self._built.pop(name, None)
 
     def __getitem__(self, name: str) -> Scenario:
         if name not in self._built and name in self._lazy:
@@ -224,32 +227,45 @@ class _Registry(Mapping[str, Scenario]):
         return len(self._order)
 
 
-def _realistic(name: str) -> Callable[[], Scenario]:
-    def build() -> Scenario:
-        from .realistic_scenarios import realistic_scenarios
+_REGISTRY = _Registry(_build())
+_EXTENSION_DOCS: dict[str, str] = {}
 
-        return realistic_scenarios()[name]
+#: The registry of named scenarios: iterates the paper's; the extensions (:func:`register_scenario`;
+#: ``flight-replay`` loads the shipped flight data at its first look-up) are found by name.
+SCENARIOS: Mapping[str, Scenario] = _REGISTRY
+#: Where each extension scenario is documented (a read-only view of the registrations).
+EXTENSION_DOCS: Mapping[str, str] = MappingProxyType(_EXTENSION_DOCS)
+#: Names of the scenarios beyond the paper's, looked up by name (``get_scenario``, ``kitempfc run``),
+#: in the order of their registration (a live view).
+EXTENSION_SCENARIOS: KeysView[str] = EXTENSION_DOCS.keys()
 
-    return build
 
+def register_scenario(name: str, build: Callable[[], Scenario], *, docs: str) -> None:
+    """Register the extension scenario ``name``, made by ``build()`` at its first look-up.
 
-_EXTENSIONS: dict[str, Callable[[], Scenario]] = {
-    "flight-replay": _flight_replay,
-    "realistic-figure8": _realistic("realistic-figure8"),
-    "realistic-pumping": _realistic("realistic-pumping"),
-}
-#: Where each extension scenario is documented.
-EXTENSION_DOCS: dict[str, str] = {
-    "flight-replay": "docs/flight-data.md",
-    "realistic-figure8": "docs/robustness.md",
-    "realistic-pumping": "docs/robustness.md",
-}
-#: Names of the scenarios beyond the paper's, looked up by name (``get_scenario``, ``kitempfc run``).
-EXTENSION_SCENARIOS: tuple[str, ...] = tuple(_EXTENSIONS)
+    The modules that define extensions register them when imported (:mod:`kitempfc` imports
+    them); an extension is found by name but is not among the paper's scenarios that
+    :data:`SCENARIOS` iterates. Registering a name again replaces the earlier scenario.
 
-#: The registry of named scenarios: iterates the paper's; ``flight-replay`` (loads the shipped
-#: flight data at its first look-up) is found by name.
-SCENARIOS: Mapping[str, Scenario] = _Registry(_build(), _EXTENSIONS)
+    Parameters
+    ----------
+    name : str
+        The scenario's name, not one of the paper's.
+    build : callable
+        ``build() -> Scenario``, called at the first look-up.
+    docs : str
+        Where the scenario is documented (a path such as ``docs/robustness.md``, shown by ``kitempfc list``).
+    """
+    if not isinstance(name, str) or not name:
+        raise ConfigurationError(f"scenario name must be a non-empty string, got {name!r}")
+    if name in _REGISTRY and name not in _EXTENSION_DOCS:
+        raise ConfigurationError(f"scenario name {name!r} is one of the paper's; allowed: any other name")
+    if not callable(build):
+        raise ConfigurationError(f"scenario builder for {name!r} must be callable () -> Scenario, got {build!r}")
+    if not isinstance(docs, str) or not docs:
+        raise ConfigurationError(f"docs of scenario {name!r} must be a non-empty string, got {docs!r}")
+    _REGISTRY.register(name, build)
+    _EXTENSION_DOCS[name] = docs
 
 
 def scenario_names() -> tuple[str, ...]:
