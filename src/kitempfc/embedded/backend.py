@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from ..errors import ConfigurationError, SolverError
 from ..ocp import OCP
 from ..solvers.base import BackendResult
+from ..solvers.registry import register_backend
 from ..solvers.sqp.backend import SQPBackend
 from ..solvers.sqp.options import SQPOptions
 from .build import NativeLibrary, native_library
@@ -296,3 +297,6 @@ class CBackend:
             status=f"python-sqp:{res.status}",
             iterations=res.iterations,
         )
+
+
+register_backend(CSolverOptions, CBackend)

@@ -2,16 +2,16 @@
 
 A controller is given a typed option object (``solver=SQPOptions(...)``,
 ``RTIOptions(...)``, ``IpoptOptions(...)``); :func:`make_backend` builds the back end
-registered for its type. A new solver registers its option class and a factory
-``(ocp, options) -> Backend`` with :func:`register_backend`.
+registered for its type. A solver defined elsewhere registers its option class and a factory
+``(ocp, options) -> Backend`` with :func:`register_backend` when its module is imported (the C back
+end of :mod:`kitempfc.embedded.backend` does).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeAlias
+from typing import Any, ClassVar, Protocol
 
-from ..embedded.backend import CBackend, CSolverOptions
 from ..errors import ConfigurationError
 from ..ocp import OCP
 from .base import Backend
@@ -22,15 +22,22 @@ from .sqp.rti import RTIBackend
 
 __all__ = ["BACKENDS", "SolverOptions", "make_backend", "register_backend"]
 
-#: The solver option objects the library ships.
-SolverOptions: TypeAlias = SQPOptions | RTIOptions | IpoptOptions | CSolverOptions
+
+class SolverOptions(Protocol):
+    """A solver option object: a frozen dataclass whose type has a back end registered in :data:`BACKENDS`.
+
+    The library's are :class:`SQPOptions`, :class:`RTIOptions`, :class:`IpoptOptions` and
+    :class:`~kitempfc.embedded.backend.CSolverOptions`.
+    """
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
 
 #: Registry: option type -> factory ``(ocp, options) -> Backend``.
 BACKENDS: dict[type, Callable[[OCP, Any], Backend]] = {
     SQPOptions: SQPBackend,
     RTIOptions: RTIBackend,
     IpoptOptions: IpoptBackend,
-    CSolverOptions: CBackend,
 }
 
 
