@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
-import math
 import os
 import signal
 import sys
@@ -25,6 +24,7 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
+from ._cli_args import MAX_DURATION_S, OVERWRITE_HELP, duration_arg, int_arg, positive_float_arg
 from ._termination import REQUESTED as _TERMINATION
 from ._termination import Terminated as _Terminated
 from ._termination import check as check_termination
@@ -33,11 +33,6 @@ from .sim.scenarios import EXTENSION_DOCS, EXTENSION_SCENARIOS, SCENARIOS, get_s
 
 __all__ = ["MAX_DURATION_S", "build_parser", "duration_arg", "int_arg", "main", "positive_float_arg"]
 
-#: Upper bound of ``--duration`` [s]: the simulator preallocates its logs for the whole run
-#: (a few hundred bytes per step), so the bound keeps a run within memory and within hours.
-MAX_DURATION_S = 1e5
-#: Help of the ``--overwrite`` option of the commands writing results.
-OVERWRITE_HELP = "replace the results of an earlier command in the output directory (refused without this option)"
 #: Exit statuses.
 EXIT_ERROR = 2
 EXIT_SIGINT = 128 + signal.SIGINT
@@ -54,47 +49,6 @@ def _one_line(text: str) -> str:
 def _error(message: str) -> int:
     print(f"kitempfc: error: {_one_line(message)}", file=sys.stderr)
     return EXIT_ERROR
-
-
-def _float(text: str, rule: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}, not a number") from None
-
-
-def duration_arg(text: str) -> float:
-    """``type=`` of a duration option: a finite number of seconds, ``0 < S <= MAX_DURATION_S``."""
-    rule = f"a finite number of seconds, 0 < S <= {MAX_DURATION_S:g}"
-    value = _float(text, rule)
-    if not (math.isfinite(value) and 0 < value <= MAX_DURATION_S):
-        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
-    return value
-
-
-def positive_float_arg(text: str) -> float:
-    """``type=`` of an option taking a finite number > 0."""
-    rule = "a finite number > 0"
-    value = _float(text, rule)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
-    return value
-
-
-def int_arg(low: int, high: int) -> Callable[[str], int]:
-    """``type=`` of an option taking a whole number ``low <= n <= high``."""
-    rule = f"a whole number, {low} <= n <= {high}"
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be {rule}; got {text!r}")
-        return value
-
-    return parse
 
 
 class _Parser(argparse.ArgumentParser):

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._cli_args import OVERWRITE_HELP, int_arg
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -112,8 +114,6 @@ def plot_differences(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``kitempfc campaign-report`` to ``parser``."""
-    from ..cli import OVERWRITE_HELP, int_arg
-
     parser.add_argument("directory", metavar="DIR", help="campaign directory (with campaign.json and runs/*.parquet)")
     parser.add_argument("--out", default=None, metavar="OUTDIR", help="output directory (default: DIR/report)")
     parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import argparse
 
+from .._cli_args import int_arg
+
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``kitempfc report`` to ``parser``."""
-    from ..cli import int_arg
-
     parser.add_argument("directory", metavar="RUN_OR_CAMPAIGN_DIR", help="output of 'kitempfc run', or a campaign")
     parser.add_argument("--out", default=None, metavar="FILE", help="the HTML file (default: DIR/report.html)")
     parser.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")

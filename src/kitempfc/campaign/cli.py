@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .._cli_args import int_arg
+
 __all__ = ["add_arguments", "run"]
 
 
@@ -15,8 +17,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the campaign command's options to ``parser``."""
     # a campaign stores every finished run as it goes: say so when it is interrupted
     parser.set_defaults(interrupt_note=INTERRUPT_NOTE)
-    from ..cli import int_arg
-
     parser.add_argument("spec", metavar="SPEC.toml", help="campaign specification (docs/campaigns.md)")
     parser.add_argument("--out", default=None, metavar="DIR", help="results directory (default: the spec's output)")
     parser.add_argument(

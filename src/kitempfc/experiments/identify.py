@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .._cli_args import OVERWRITE_HELP, int_arg
 from ..analysis.report import ResultsDir
 from ..data import Flight, check_mapping, load_flight, sample_path
 from ..data.identify import Identification, IdentifyConfig, identify
@@ -58,8 +59,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DATA",
         help="a directory of cycle files (20191008_NNNN.csv[.gz]), cycle files, or 'sample' (the shipped sample)",
     )
-    from ..cli import OVERWRITE_HELP, int_arg
-
     parser.add_argument("--out", default="results/identify", metavar="DIR", help="output directory")
     parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     parser.add_argument(

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._cli_args import OVERWRITE_HELP, duration_arg, int_arg, positive_float_arg
 from ..analysis.metrics import DEFAULT_DWELL, DEFAULT_TOL
 from ..analysis.report import ResultsDir
 from ..campaign.runner import run_campaign
@@ -243,8 +244,6 @@ def study_rows(table: Any) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the study's command-line options to ``parser``."""
-    from ..cli import OVERWRITE_HELP, duration_arg, int_arg, positive_float_arg
-
     parser.add_argument("--out", default="results/study", help="output directory (default results/study)")
     parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     parser.add_argument("--quick", action="store_true", help="small grid (2x2x2) and 5 s runs, for smoke tests")

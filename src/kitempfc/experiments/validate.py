@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from .._cli_args import OVERWRITE_HELP, positive_float_arg
 from ..analysis.report import ResultsDir
 from ..data.pathfit import fit_flight, write_path_csv
 from ..data.validate import MODELS, ORACLE_MODELS, ValidateConfig, Validation, read_params, validate, write_csv
@@ -30,8 +31,6 @@ FIGURE = "prediction_error.png"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``kitempfc validate`` to ``parser``."""
-    from ..cli import OVERWRITE_HELP, positive_float_arg
-
     parser.add_argument(
         "data",
         nargs="+",
