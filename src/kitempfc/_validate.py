@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigurationError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+    D = TypeVar("D", bound=DataclassInstance)
 
 
 def positive(name: str, value: float, *, unit: str = "") -> float:
@@ -36,6 +44,27 @@ def positive_int(name: str, value: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
+
+
+def seed(name: str, value: object) -> int:
+    """Return ``int(value)`` or raise if it is not a seed: an integer >= 0 (numpy integers pass, ``bool`` does not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def replace_fields(obj: D, changes: Mapping[str, Any], *, noun: str = "field") -> D:
+    """A copy of the dataclass ``obj`` with ``changes`` applied (validated again by its ``__post_init__``).
+
+    The ``replace(**changes)`` of the frozen configurations. An unknown name raises a
+    :class:`~kitempfc.errors.ConfigurationError` naming the class, the unknown names and the
+    allowed ones; ``noun`` is what the class calls its fields (``"option"`` for solver options).
+    """
+    names = [f.name for f in dataclasses.fields(obj)]
+    unknown = sorted(set(changes) - set(names))
+    if unknown:
+        raise ConfigurationError(f"{type(obj).__name__} has no {noun}(s) {unknown}; {noun}s: {', '.join(names)}")
+    return dataclasses.replace(obj, **changes)
 
 
 def vector(name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:

@@ -55,7 +55,6 @@ Commands are always finite; a non-finite intermediate value (e.g. a zero speed) 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -179,11 +178,7 @@ class GuidanceOptions:
 
     def replace(self, **changes: Any) -> GuidanceOptions:
         """Return a copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            allowed = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ConfigurationError(f"GuidanceOptions has no field(s) {unknown}; fields: {allowed}")
-        return dataclasses.replace(self, **changes)
+        return val.replace_fields(self, changes)
 
 
 @dataclass(frozen=True)

@@ -188,11 +188,7 @@ class TrackingOptions:
 
     def replace(self, **changes: Any) -> TrackingOptions:
         """Return a copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            allowed = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ConfigurationError(f"TrackingOptions has no field(s) {unknown}; fields: {allowed}")
-        return dataclasses.replace(self, **changes)
+        return val.replace_fields(self, changes)
 
 
 @dataclass

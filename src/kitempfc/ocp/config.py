@@ -11,7 +11,6 @@ See :mod:`kitempfc.ocp.transcription` for the NLP it describes.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
@@ -235,8 +234,4 @@ class MPFCConfig:
 
     def replace(self, **changes: Any) -> MPFCConfig:
         """Return a copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            allowed = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ConfigurationError(f"MPFCConfig has no field(s) {unknown}; fields: {allowed}")
-        return dataclasses.replace(self, **changes)
+        return v.replace_fields(self, changes)

@@ -104,9 +104,7 @@ class GaussianNoiseSensor:
         object.__setattr__(self, "sigma_q", sq)
         object.__setattr__(self, "sigma_L", v.nonnegative("sigma_L", self.sigma_L, unit="m"))
         object.__setattr__(self, "sigma_wind", v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s"))
-        s = self.seed
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ConfigurationError(f"sensor seed must be an integer >= 0, got {s!r}")
+        v.seed("sensor seed", self.seed)
         object.__setattr__(self, "_sq", np.array(sq))
         self.reset()
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -181,7 +180,7 @@ class KalmanEstimatorConfig:
 
     def replace(self, **changes: Any) -> KalmanEstimatorConfig:
         """A copy with ``changes`` applied (validated again)."""
-        return dataclasses.replace(self, **changes)
+        return v.replace_fields(self, changes)
 
 
 class FilterUpdate(NamedTuple):

@@ -224,18 +224,11 @@ class RealisticSetup:
         put(self, "reel_out_speed", z)
         put(self, "reel_in_elevation", bounded("reel_in_elevation", self.reel_in_elevation, 0.4, 1.0, "rad"))
         put(self, "duration", v.positive("duration", self.duration, unit="s"))
-        seed = self.seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
-        put(self, "seed", int(seed))
+        put(self, "seed", v.seed("seed", self.seed))
 
     def replace(self, **changes: Any) -> RealisticSetup:
         """A copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            allowed = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ConfigurationError(f"RealisticSetup has no field(s) {unknown}; fields: {allowed}")
-        return dataclasses.replace(self, **changes)
+        return v.replace_fields(self, changes)
 
     @property
     def seeds(self) -> tuple[int, int]:

@@ -85,12 +85,6 @@ def _mask(channels: tuple[Channel, ...]) -> NDArray[np.bool_]:
     return m
 
 
-def _seed(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
-
-
 def _intervals(name: str, raw: object) -> tuple[tuple[float, float], ...]:
     items = raw if isinstance(raw, (tuple, list)) else None
     if not items:
@@ -191,7 +185,7 @@ class Noise:
         sa = v.nonnegative("sigma_airspeed", self.sigma_airspeed, unit="m/s")
         for name, val in (("sigma_L", sl), ("sigma_z", sz), ("sigma_wind", sw), ("sigma_airspeed", sa)):
             object.__setattr__(self, name, val)
-        object.__setattr__(self, "seed", _seed("noise seed", self.seed))
+        object.__setattr__(self, "seed", v.seed("noise seed", self.seed))
         object.__setattr__(self, "_sigma", np.array([*sq, sl, sz, sw, sw, sa]))
         self.reset()
 
@@ -370,7 +364,7 @@ class Dropout:
         if p > 1.0:
             raise ConfigurationError(f"dropout probability must be <= 1, got {p!r}")
         object.__setattr__(self, "probability", p)
-        object.__setattr__(self, "seed", _seed("dropout seed", self.seed))
+        object.__setattr__(self, "seed", v.seed("dropout seed", self.seed))
         ch = _channels("dropout channels", self.channels)
         object.__setattr__(self, "channels", ch)
         object.__setattr__(self, "_mask", _mask(ch))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -104,11 +103,7 @@ class IpoptOptions:
 
     def replace(self, **changes: Any) -> IpoptOptions:
         """Return a copy with some fields changed (validated again)."""
-        names = [f.name for f in dataclasses.fields(self)]
-        unknown = sorted(set(changes) - set(names))
-        if unknown:
-            raise ConfigurationError(f"IpoptOptions has no option(s) {unknown}; options: {', '.join(names)}")
-        return dataclasses.replace(self, **changes)
+        return v.replace_fields(self, changes, noun="option")
 
 
 class IpoptBackend:

@@ -112,9 +112,7 @@ class GustyWind:
         v.nonnegative("turbulence intensity", self.intensity)
         if v.positive_int("modes", self.modes) > MAX_MODES:
             raise ConfigurationError(f"modes must be <= {MAX_MODES} sinusoids per component, got {self.modes!r}")
-        seed = self.seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigurationError(f"wind seed must be an integer >= 0, got {seed!r}")
+        v.seed("wind seed", self.seed)
         rng = np.random.default_rng(self.seed)
         freq = rng.uniform(0.02, 0.5, size=(2, self.modes))
         phase = rng.uniform(0.0, 2 * np.pi, size=(2, self.modes))

@@ -48,12 +48,6 @@ __all__ = [
 MAX_BOX_POINTS = 2**25
 
 
-def _seed(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
-
-
 def _horizontal(speed: float, direction: float) -> tuple[float, float]:
     return speed * math.cos(direction), speed * math.sin(direction)
 
@@ -316,7 +310,7 @@ class MannTurbulence:
         if ti > 1.0:
             raise ConfigurationError(f"turbulence intensity must be <= 1 (sigma_u / U_ref), got {ti!r}")
         object.__setattr__(self, "intensity", ti)
-        object.__setattr__(self, "seed", _seed("turbulence seed", self.seed))
+        object.__setattr__(self, "seed", v.seed("turbulence seed", self.seed))
         object.__setattr__(self, "duration", v.positive("turbulence duration", self.duration, unit="s"))
         sp = self.spacing
         parts = tuple(sp) if isinstance(sp, (tuple, list, np.ndarray)) else ()

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from ..._build.codegen import COMPILE_MODES, CompileMode
+from ..._validate import replace_fields
 from ...errors import ConfigurationError
 
 __all__ = ["HESSIANS", "Hessian", "RTIOptions", "SQPOptions"]
@@ -139,7 +139,7 @@ class SQPOptions:
 
     def replace(self, **changes: Any) -> SQPOptions:
         """Return a copy with some fields changed (validated again)."""
-        return _replace(self, changes)
+        return replace_fields(self, changes, noun="option")
 
 
 @dataclass(frozen=True)
@@ -169,12 +169,4 @@ class RTIOptions:
 
     def replace(self, **changes: Any) -> RTIOptions:
         """Return a copy with some fields changed (validated again)."""
-        return _replace(self, changes)
-
-
-def _replace(obj: Any, changes: dict[str, Any]) -> Any:
-    names = [f.name for f in fields(obj)]
-    unknown = sorted(set(changes) - set(names))
-    if unknown:
-        raise ConfigurationError(f"{type(obj).__name__} has no option(s) {unknown}; options: {', '.join(names)}")
-    return dataclasses.replace(obj, **changes)
+        return replace_fields(self, changes, noun="option")
