@@ -46,6 +46,25 @@ def positive_int(name: str, value: int) -> int:
     return int(value)
 
 
+def angle_triple(name: str, raw: object, *, unit: str, nonzero: bool = False) -> tuple[float, float, float]:
+    """One number or three, for ``(theta, phi, gamma)``, as three floats, each >= 0 (> 0 if ``nonzero``).
+
+    Errors name the entry (``sigma_q[phi]``) and the unit.
+    """
+    if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
+        parts: tuple[object, ...] = (raw, raw, raw)
+    elif isinstance(raw, (tuple, list, np.ndarray)):
+        parts = tuple(raw)
+    else:
+        parts = ()
+    if len(parts) != 3:
+        raise ConfigurationError(f"{name} must be one number or three (theta, phi, gamma) in {unit}, got {raw!r}")
+    check = positive if nonzero else nonnegative
+    labels = ("theta", "phi", "gamma")
+    a, b, c = (check(f"{name}[{lab}]", p, unit=unit) for lab, p in zip(labels, parts, strict=True))  # type: ignore[arg-type]
+    return (a, b, c)
+
+
 def seed(name: str, value: object) -> int:
     """Return ``int(value)`` or raise if it is not a seed: an integer >= 0 (numpy integers pass, ``bool`` does not)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:

@@ -25,6 +25,7 @@ from ..errors import ConfigurationError, StateError
 from ..system.plants import PlantState
 from ..system.wind import WindModel
 from .interfaces import Actuator, Estimate, Measurement
+from .sensor_stages import GaussianDraws
 
 __all__ = [
     "ActuatorChain",
@@ -57,7 +58,7 @@ class PerfectSensor:
 
 
 @dataclass(frozen=True)
-class GaussianNoiseSensor:
+class GaussianNoiseSensor(GaussianDraws):
     """Adds independent zero-mean Gaussian noise to the state, the tether length and the wind.
 
     ``q_meas = q + sigma_q * n_q``, ``L_meas = L + sigma_L * n_L``,
@@ -86,38 +87,24 @@ class GaussianNoiseSensor:
     sigma_L: float = 0.0
     sigma_wind: float = 0.0
     seed: int = 0
-    _sq: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _sigma: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        raw = self.sigma_q
-        if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
-            parts: tuple[object, ...] = (raw, raw, raw)
-        elif isinstance(raw, (tuple, list, np.ndarray)):
-            parts = tuple(raw)
-        else:
-            parts = ()
-        if len(parts) != 3:
-            raise ConfigurationError(f"sigma_q must be one number or three (theta, phi, gamma), got {raw!r}")
-        names = ("sigma_q[theta]", "sigma_q[phi]", "sigma_q[gamma]")
-        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))  # type: ignore[arg-type]
+        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
         object.__setattr__(self, "sigma_q", sq)
         object.__setattr__(self, "sigma_L", v.nonnegative("sigma_L", self.sigma_L, unit="m"))
         object.__setattr__(self, "sigma_wind", v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s"))
         v.seed("sensor seed", self.seed)
-        object.__setattr__(self, "_sq", np.array(sq))
+        object.__setattr__(self, "_sigma", np.array([*sq, self.sigma_L, self.sigma_wind, self.sigma_wind]))
         self.reset()
-
-    def reset(self) -> None:
-        """Re-seed the generator: the next run repeats the noise sequence."""
-        object.__setattr__(self, "_rng", np.random.default_rng(int(self.seed)))
 
     def measure(self, t: float, state: PlantState, *, reel_rate: float, wind: NDArray[np.float64]) -> Measurement:
         """The noisy measurement (new arrays; the plant's are not modified)."""
-        n = self._rng.standard_normal(6)
-        q = state.q + self._sq * n[:3]
-        L = float(state.L + self.sigma_L * n[3])
-        w = np.asarray(wind, dtype=float) + self.sigma_wind * n[4:6]
+        n = self.draw()
+        q = state.q + n[:3]
+        L = float(state.L + n[3])
+        w = np.asarray(wind, dtype=float) + n[4:6]
         return Measurement(t, q, L, reel_rate, w)
 
 

@@ -19,21 +19,6 @@ __all__ = ["CHANNELS", "FilterUpdate", "KalmanEstimatorConfig", "model_airspeed"
 CHANNELS = ("theta", "phi", "gamma", "airspeed")
 
 
-def _triple(name: str, raw: Any, unit: str, *, positive: bool) -> tuple[float, float, float]:
-    """One number or three ``(theta, phi, gamma)`` -> a validated tuple of three floats."""
-    if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
-        parts: tuple[object, ...] = (raw, raw, raw)
-    elif isinstance(raw, (tuple, list, np.ndarray)):
-        parts = tuple(raw)
-    else:
-        parts = ()
-    if len(parts) != 3:
-        raise ConfigurationError(f"{name} must be one number or three (theta, phi, gamma) in {unit}, got {raw!r}")
-    check = v.positive if positive else v.nonnegative
-    a, b, c = (check(f"{name}[{lab}]", p, unit=unit) for lab, p in zip(CHANNELS[:3], parts, strict=True))  # type: ignore[arg-type]
-    return (a, b, c)
-
-
 def _as_triple(value: float | tuple[float, float, float]) -> tuple[float, float, float]:
     """The three numbers of a validated per-channel field (``__post_init__`` stored a tuple)."""
     if isinstance(value, tuple):
@@ -122,12 +107,12 @@ class KalmanEstimatorConfig:
         put(self, "glide_ratio", v.positive("estimator glide_ratio E", self.glide_ratio))
         put(self, "initial_wind_speed", v.positive("initial_wind_speed", self.initial_wind_speed, unit="m/s"))
         put(self, "initial_wind_direction", v.finite("initial_wind_direction", self.initial_wind_direction, unit="rad"))
-        put(self, "sigma_q", _triple("sigma_q", self.sigma_q, "rad", positive=True))
+        put(self, "sigma_q", v.angle_triple("sigma_q", self.sigma_q, unit="rad", nonzero=True))
         put(self, "sigma_airspeed", v.positive("sigma_airspeed", self.sigma_airspeed, unit="m/s"))
-        put(self, "process_q", _triple("process_q", self.process_q, "rad/sqrt(s)", positive=False))
+        put(self, "process_q", v.angle_triple("process_q", self.process_q, unit="rad/sqrt(s)"))
         put(self, "process_wind", v.nonnegative("process_wind", self.process_wind, unit="m/s/sqrt(s)"))
         put(self, "process_bias", v.nonnegative("process_bias", self.process_bias, unit="rad/s/sqrt(s)"))
-        put(self, "initial_sigma_q", _triple("initial_sigma_q", self.initial_sigma_q, "rad", positive=True))
+        put(self, "initial_sigma_q", v.angle_triple("initial_sigma_q", self.initial_sigma_q, unit="rad", nonzero=True))
         put(self, "initial_sigma_wind", v.positive("initial_sigma_wind", self.initial_sigma_wind, unit="m/s"))
         put(self, "initial_sigma_bias", v.positive("initial_sigma_bias", self.initial_sigma_bias, unit="rad/s"))
         if not isinstance(self.estimate_turn_bias, (bool, np.bool_)):

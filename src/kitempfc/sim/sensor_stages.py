@@ -30,6 +30,7 @@ __all__ = [
     "Channel",
     "Dropout",
     "Freeze",
+    "GaussianDraws",
     "Latency",
     "MeasurementStage",
     "Noise",
@@ -134,8 +135,29 @@ class MeasurementStage(Protocol):
         ...
 
 
+class GaussianDraws:
+    """Seeded Gaussian noise of a frozen dataclass: ``sigma * n``, ``n`` standard normal, one per entry of ``_sigma``.
+
+    The class defines ``seed`` (>= 0) and, in its ``__post_init__``, ``_sigma`` (the standard
+    deviation of each drawn number) and then calls :meth:`reset`; the numbers come from
+    ``numpy.random.default_rng(seed)``, in the order of ``_sigma``.
+    """
+
+    seed: int
+    _sigma: NDArray[np.float64]
+    _rng: np.random.Generator
+
+    def reset(self) -> None:
+        """Re-seed: the next run repeats the noise."""
+        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
+
+    def draw(self) -> NDArray[np.float64]:
+        """The next noise sample, ``sigma * n`` (a new array)."""
+        return self._sigma * self._rng.standard_normal(self._sigma.size)
+
+
 @dataclass(frozen=True)
-class Noise:
+class Noise(GaussianDraws):
     """Independent zero-mean Gaussian noise per channel.
 
     ``y + sigma * n`` with ``n`` eight standard normal numbers per sample from
@@ -167,17 +189,7 @@ class Noise:
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        raw = self.sigma_q
-        if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
-            parts: tuple[object, ...] = (raw, raw, raw)
-        elif isinstance(raw, (tuple, list, np.ndarray)):
-            parts = tuple(raw)
-        else:
-            parts = ()
-        if len(parts) != 3:
-            raise ConfigurationError(f"sigma_q must be one number or three (theta, phi, gamma) in rad, got {raw!r}")
-        names = ("sigma_q[theta]", "sigma_q[phi]", "sigma_q[gamma]")
-        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))  # type: ignore[arg-type]
+        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
         object.__setattr__(self, "sigma_q", sq)
         sl = v.nonnegative("sigma_L", self.sigma_L, unit="m")
         sz = v.nonnegative("sigma_z", self.sigma_z, unit="m/s")
@@ -189,13 +201,9 @@ class Noise:
         object.__setattr__(self, "_sigma", np.array([*sq, sl, sz, sw, sw, sa]))
         self.reset()
 
-    def reset(self) -> None:
-        """Re-seed: the next run repeats the noise."""
-        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
-
     def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y + sigma * n``."""
-        return y + self._sigma * self._rng.standard_normal(SIZE)
+        return y + self.draw()
 
 
 @dataclass(frozen=True)
