@@ -52,7 +52,7 @@ from ..system.plants import PlantState
 from ..system.steering import MIN_GRAVITY_SPEED, SteeringMap, TurnLaw
 from .laws import REFERENCE_HEIGHT
 from .loader import Flight, FlightCycle
-from .validate import LawParams
+from .prediction_models import LawParams
 
 __all__ = [
     "IdentifiedLawPlant",
