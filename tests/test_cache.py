@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kitempfc._build import cache
+from kitempfc._build import cache, cache_store
 from kitempfc._build.casadi_support import compile_nlpsol_oracle
 from kitempfc._build.codegen import compile_functions, find_compiler
 from kitempfc.cli import main
@@ -363,7 +363,7 @@ def test_cli_cache_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
     _fake_entry(root, 1, 2000, 1_000_000)
     (root / ".build-0123-xyz").mkdir()
     (root / "keep.txt").write_text("not the cache's")
-    expected = sum(cache._tree_size(root / n) for n in os.listdir(root) if n != "keep.txt")
+    expected = sum(cache_store._tree_size(root / n) for n in os.listdir(root) if n != "keep.txt")
     assert main(["cache", "clear"]) == 0
     captured = capsys.readouterr()
     assert captured.out == f"removed 2 entries ({expected / 1024:.1f} KiB ({expected} bytes)) from {root}\n"

@@ -16,7 +16,7 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from kitempfc._build import cache, codegen
+from kitempfc._build import cache_store, codegen
 from kitempfc.analysis import report
 from kitempfc.cli import main
 from kitempfc.errors import PerformanceWarning
@@ -336,7 +336,7 @@ def test_abandoned_build_directory_is_swept_by_the_next_build(tmp_path: Path) ->
     old = root / ".build-0123456789abcdef0123-dead"
     old.mkdir()
     (old / "kmpfc_x.c").write_text("int f(void) { return 0; }\n")
-    then = time.time() - cache._BUILD_GRACE_S - 60
+    then = time.time() - cache_store._BUILD_GRACE_S - 60
     os.utime(old, (then, then))
     young = root / ".build-0123456789abcdef0123-busy"  # a build in progress in another process
     young.mkdir()
