@@ -194,10 +194,6 @@ def load_cycle(path: str | FsPath, *, cycle_id: int | None = None) -> FlightCycl
     wind = np.column_stack([wind_speed * np.cos(rel), wind_speed * np.sin(rel)])
     v_n, v_e, v_r = _sphere_velocity(col, theta, phi, ref)
 
-    def ro(a: _A) -> _A:
-        a.setflags(write=False)
-        return a
-
     quality = DataQuality(
         n_samples=int(t.size),
         duration=float(t[-1]),
@@ -211,32 +207,38 @@ def load_cycle(path: str | FsPath, *, cycle_id: int | None = None) -> FlightCycl
         cycle_id=int(cycle_id),
         source=str(path),
         t0_unix=float(time[0]),
-        t=ro(t),
-        theta=ro(theta),
-        phi=ro(phi),
-        gamma=ro(np.asarray(wrap_angle(-col["kite_course"]), dtype=float)),
-        tether_length=ro(L),
-        reel_rate=ro(col["ground_tether_reelout_speed"]),
-        theta_dot=ro(v_n / L),
-        phi_dot=ro(v_e / (L * np.cos(theta))),
-        kite_speed=ro(np.hypot(v_n, v_e)),
-        radial_speed=ro(v_r),
-        airspeed=ro(col["airspeed_apparent_windspeed"]),
-        steering_set=ro(col["kite_set_steering"] / 100.0),
-        steering_actual=ro(col["kite_actual_steering"] / 100.0),
-        depower_set=ro(col["kite_set_depower"] / 100.0),
-        depower_actual=ro(col["kite_actual_depower"] / 100.0),
-        tether_force=ro(col["ground_tether_force"] * G0),
-        wind_speed=ro(wind_speed),
-        wind_upwind_direction=ro(upwind),
-        reference_upwind_direction=ro(ref),
-        wind=ro(wind),
-        height=ro(col["kite_height"]),
-        phase=ro(phase),
-        phase_index=ro(phase_index.astype(np.int8)),
-        pattern_section=ro(col["pattern_section"].astype(np.int8)),
+        t=_read_only(t),
+        theta=_read_only(theta),
+        phi=_read_only(phi),
+        gamma=_read_only(np.asarray(wrap_angle(-col["kite_course"]), dtype=float)),
+        tether_length=_read_only(L),
+        reel_rate=_read_only(col["ground_tether_reelout_speed"]),
+        theta_dot=_read_only(v_n / L),
+        phi_dot=_read_only(v_e / (L * np.cos(theta))),
+        kite_speed=_read_only(np.hypot(v_n, v_e)),
+        radial_speed=_read_only(v_r),
+        airspeed=_read_only(col["airspeed_apparent_windspeed"]),
+        steering_set=_read_only(col["kite_set_steering"] / 100.0),
+        steering_actual=_read_only(col["kite_actual_steering"] / 100.0),
+        depower_set=_read_only(col["kite_set_depower"] / 100.0),
+        depower_actual=_read_only(col["kite_actual_depower"] / 100.0),
+        tether_force=_read_only(col["ground_tether_force"] * G0),
+        wind_speed=_read_only(wind_speed),
+        wind_upwind_direction=_read_only(upwind),
+        reference_upwind_direction=_read_only(ref),
+        wind=_read_only(wind),
+        height=_read_only(col["kite_height"]),
+        phase=_read_only(phase),
+        phase_index=_read_only(phase_index.astype(np.int8)),
+        pattern_section=_read_only(col["pattern_section"].astype(np.int8)),
         quality=quality,
     )
+
+
+def _read_only(a: _A) -> _A:
+    """``a``, made read-only."""
+    a.setflags(write=False)
+    return a
 
 
 def _cycle_number(path: FsPath) -> int:
