@@ -284,6 +284,43 @@ class _Log:
         self.status: list[str] = []
         self.fallback: list[str] = []
 
+    def record(
+        self,
+        k: int,
+        q: NDArray[np.float64],
+        tau: float,
+        e: NDArray[np.float64],
+        L: float,
+        z: float,
+        s: float,
+        wind: NDArray[np.float64],
+        u_applied: float,
+        res: StepResult,
+        meas: Measurement,
+        est: Estimate,
+    ) -> None:
+        """Write step ``k``'s row (the plant's outputs are written after the plant has stepped)."""
+        self.q[k] = q
+        self.tau[k] = tau
+        self.u[k] = res.u
+        self.e[k] = e
+        self.L[k] = L
+        self.z[k] = z
+        self.s[k] = s
+        self.success[k] = res.success
+        self.iterations[k] = res.iterations
+        self.solve_time[k] = res.solve_time
+        self.status.append(res.status)
+        self.fallback.append(res.fallback)
+        self.c6d[k] = res.terminal_6d
+        self.c6e[k] = res.terminal_6e
+        self.q_measured[k] = meas.q
+        self.q_estimated[k] = est.q
+        self.wind[k] = wind
+        self.wind_estimated[k] = est.wind
+        self.e_estimated[k] = res.error
+        self.u_applied[k] = u_applied
+
     def result(
         self, setup: _Setup, phases: Sequence[Phase], wall: float, name: str, meta: dict[str, Any] | None
     ) -> SimulationResult:
@@ -378,26 +415,8 @@ def _run_loop(
             e = path_error(q, path.reference(tau))
         ug = apply(float(res.u[1]), dt)
         th, phi, ga = float(q[0]), float(q[1]), float(q[2])
-        log.q[k] = q
-        log.tau[k] = tau
-        log.u[k] = res.u
-        log.e[k] = e
-        log.L[k] = L
-        log.z[k] = z
-        log.s[k] = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
-        log.success[k] = res.success
-        log.iterations[k] = res.iterations
-        log.solve_time[k] = res.solve_time
-        log.status.append(res.status)
-        log.fallback.append(res.fallback)
-        log.c6d[k] = res.terminal_6d
-        log.c6e[k] = res.terminal_6e
-        log.q_measured[k] = meas.q
-        log.q_estimated[k] = est.q
-        log.wind[k] = wv
-        log.wind_estimated[k] = est.wind
-        log.e_estimated[k] = res.error
-        log.u_applied[k] = ug
+        s = speed((th, phi, ga), (float(wv[0]), float(wv[1])), E, L, z)
+        log.record(k, q, tau, e, L, z, s, wv, ug, res, meas, est)
         state = advance(ug, wind=wv, reel_rate=z, dt=dt)
         q, L = state.q, state.L
         log.outputs[k] = state[2:]
