@@ -45,7 +45,7 @@ from .. import _validate as val
 from ..errors import ConfigurationError, StateError
 from ..system.model import KiteParameters, speed
 from ..system.paths import Path, path_error
-from .field_algebra import _boundary_candidates, _lambda0_candidates, _multipliers, _mv, _quad, _scale
+from .field_algebra import _boundary_candidates, _lambda0_candidates, _multipliers, _mv, _quad, _scale, _Scaled
 from .field_data import FieldProblem, FieldResult, field_problem, metric
 
 __all__ = [
@@ -78,30 +78,7 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     sc, on_path = _scale(pb, Qf)
     K = sc.B.shape[0]
     m = pb.m.reshape(-1, 3)
-
-    cand_w = []
-    cand_case = []
-    cand_mu = []
-    w_l0, mu_l0 = _lambda0_candidates(sc)  # (K, 4, 2), (K, 4)
-    feas = np.sum(sc.g[:, None, :] * w_l0, axis=-1) + sc.c[:, None] <= 1e-10 * np.maximum(sc.c, 1e-300)[:, None]
-    w_l0 = np.where(feas[..., None], w_l0, np.nan)
-    for j in range(w_l0.shape[1]):
-        cand_w.append(w_l0[:, j])
-        cand_mu.append(mu_l0[:, j])
-        cand_case.append(0)
-    w_bd, _, s_req = _boundary_candidates(sc)
-    for j in range(2):
-        cand_w.append(w_bd[:, j])
-        cand_mu.append(np.full(K, np.nan))
-        cand_case.append(1)
-    W = np.stack(cand_w, axis=1)  # (K, C, 2)
-    with np.errstate(invalid="ignore"):
-        J = 0.5 * np.einsum("kci,kij,kcj->kc", W, sc.B, W) - np.einsum("ki,kci->kc", sc.h, W)
-    J = np.where(np.isfinite(J), J, np.inf)
-    best = np.argmin(J, axis=1)
-    wt = W[np.arange(K), best]
-    case_idx = np.asarray(cand_case)[best]
-    found = np.isfinite(J[np.arange(K), best])
+    wt, case_idx, found, mu_best, s_req = _best_candidate(sc)
 
     # on the path: w = (s/||m||_S, 0)
     ms = np.sqrt(np.einsum("ki,kij,kj->k", m, pb.S.reshape(-1, 3, 3), m))
@@ -112,7 +89,7 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     s_req = np.where(on_path, 0.0, s_req)
 
     lam, mu = _multipliers(sc, np.nan_to_num(wt))
-    mu = np.where(case_idx == 0, np.stack(cand_mu, axis=1)[np.arange(K), best], mu)
+    mu = np.where(case_idx == 0, mu_best, mu)
     # on-path: g = 0, so lam is undetermined; report 0 and mu from the first row
     mu_on = (sc.h[:, 0] - sc.B[:, 0, 0] * w_on[:, 0]) / (
         2 * np.maximum(sc.H[:, 0, 0], 1e-300) * np.maximum(w_on[:, 0], 1e-300)
@@ -157,6 +134,35 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
         error=pb.e.copy(),
         tangent=pb.m.copy(),
     )
+
+
+def _best_candidate(sc: _Scaled) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.bool_], FloatArray, FloatArray]:
+    """The candidate of least objective: scaled ``w``, case (0: lambda = 0, 1: lambda > 0), whether one
+    exists, its ``mu`` (case 0) and the required speed."""
+    K = sc.B.shape[0]
+    cand_w = []
+    cand_case = []
+    cand_mu = []
+    w_l0, mu_l0 = _lambda0_candidates(sc)  # (K, 4, 2), (K, 4)
+    feas = np.sum(sc.g[:, None, :] * w_l0, axis=-1) + sc.c[:, None] <= 1e-10 * np.maximum(sc.c, 1e-300)[:, None]
+    w_l0 = np.where(feas[..., None], w_l0, np.nan)
+    for j in range(w_l0.shape[1]):
+        cand_w.append(w_l0[:, j])
+        cand_mu.append(mu_l0[:, j])
+        cand_case.append(0)
+    w_bd, _, s_req = _boundary_candidates(sc)
+    for j in range(2):
+        cand_w.append(w_bd[:, j])
+        cand_mu.append(np.full(K, np.nan))
+        cand_case.append(1)
+    W = np.stack(cand_w, axis=1)  # (K, C, 2)
+    with np.errstate(invalid="ignore"):
+        J = 0.5 * np.einsum("kci,kij,kcj->kc", W, sc.B, W) - np.einsum("ki,kci->kc", sc.h, W)
+    J = np.where(np.isfinite(J), J, np.inf)
+    best = np.argmin(J, axis=1)
+    found = np.isfinite(J[np.arange(K), best])
+    mu_best = np.stack(cand_mu, axis=1)[np.arange(K), best]
+    return W[np.arange(K), best], np.asarray(cand_case)[best], found, mu_best, s_req
 
 
 def _heading(v: FloatArray, cos_th: FloatArray, s: FloatArray) -> FloatArray:
@@ -284,6 +290,21 @@ def convergence_field(
     wv = val.vector("wind", wind, 2)
     L = val.positive("tether_length", kp.tether_length if tether_length is None else tether_length, unit="m")
     z = val.finite("reel_rate", reel_rate, unit="m/s")
+    qa, ta, shape = _states(q, tau)
+    qb = np.broadcast_to(qa, (*shape, 3)).reshape(-1, 3)
+    tb = np.broadcast_to(ta, shape).reshape(-1)
+    smp = path.sample(tb)
+    e = path_error(qb, smp.q)
+    s = speed(qb.T, wv, kp.glide_ratio, L, z)
+    pb = field_problem(e, smp.m, qb[:, 0], s, Qd, Qf)
+    res = solve_field_problem(pb, Qf)
+    if shape == ():
+        return _squeeze(res)
+    return _reshape(res, shape)
+
+
+def _states(q: ArrayLike, tau: ArrayLike) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
+    """``q`` and ``tau`` as float arrays, checked (finite, inside Q), and their broadcast leading shape."""
     try:
         qa = np.asarray(q, dtype=float)
         ta = np.asarray(tau, dtype=float)
@@ -302,16 +323,7 @@ def convergence_field(
         shape = np.broadcast_shapes(qa.shape[:-1], ta.shape)
     except ValueError as exc:
         raise ConfigurationError(f"tau of shape {ta.shape} does not broadcast with q of shape {qa.shape}") from exc
-    qb = np.broadcast_to(qa, (*shape, 3)).reshape(-1, 3)
-    tb = np.broadcast_to(ta, shape).reshape(-1)
-    smp = path.sample(tb)
-    e = path_error(qb, smp.q)
-    s = speed(qb.T, wv, kp.glide_ratio, L, z)
-    pb = field_problem(e, smp.m, qb[:, 0], s, Qd, Qf)
-    res = solve_field_problem(pb, Qf)
-    if shape == ():
-        return _squeeze(res)
-    return _reshape(res, shape)
+    return qa, ta, shape
 
 
 def _reshape(r: FieldResult, shape: tuple[int, ...]) -> FieldResult:
