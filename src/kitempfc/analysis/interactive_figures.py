@@ -171,38 +171,11 @@ def flight_figure(
     cfg = config or ReportConfig()
     L, t = series["L"], series["t"]
     radius = float(np.median(L))
-    n = cfg.sphere_resolution
-    th, ph = np.meshgrid(np.linspace(0.0, math.pi / 2, n), np.linspace(-math.pi / 2, math.pi / 2, n))
-    sx, sy, sz = radius * np.cos(th) * np.cos(ph), radius * np.cos(th) * np.sin(ph), radius * np.sin(th)
     pos = _positions(series["theta"], series["phi"], L)
-    full = _decimate(pos.shape[0], 2000)
     idx = _decimate(pos.shape[0], cfg.frames)
-    traces: list[go.BaseTraceType] = [
-        go.Surface(
-            x=sx,
-            y=sy,
-            z=sz,
-            opacity=0.18,
-            showscale=False,
-            colorscale=[[0, "#7fb3d5"], [1, "#2e86c1"]],
-            surfacecolor=sz,
-            name=f"wind window (L = {radius:.0f} m)",
-            hoverinfo="skip",
-            showlegend=True,
-        )
-    ]
-    for k, ref in enumerate(_reference_points(series, paths)):
-        rp = _positions(ref[:, 0], ref[:, 1], np.full(ref.shape[0], radius))
-        traces.append(
-            go.Scatter3d(
-                x=rp[:, 0],
-                y=rp[:, 1],
-                z=rp[:, 2],
-                mode="lines",
-                line={"color": "#e67e22", "width": 4},
-                name="reference path" if k == 0 else f"reference path {k + 1}",
-            )
-        )
+    traces = _wind_window(radius, cfg.sphere_resolution)
+    traces += _references(series, paths, radius)
+    full = _decimate(pos.shape[0], 2000)
     traces.append(
         go.Scatter3d(
             x=pos[full, 0],
@@ -213,75 +186,17 @@ def flight_figure(
             name="trajectory (whole run)",
         )
     )
-    wind, wind_label = _wind(series)
-    w = 0.3 * radius * wind / np.hypot(*wind)
-    traces.append(
-        go.Scatter3d(
-            x=[0.0, w[0]],
-            y=[0.0, w[1]],
-            z=[0.0, 0.0],
-            mode="lines",
-            line={"color": "#27ae60", "width": 6},
-            name=wind_label,
-        )
-    )
-    traces.append(
-        go.Cone(
-            x=[w[0]],
-            y=[w[1]],
-            z=[0.0],
-            u=[w[0]],
-            v=[w[1]],
-            w=[0.0],
-            sizemode="absolute",
-            sizeref=0.08 * radius,
-            anchor="tail",
-            showscale=False,
-            colorscale=[[0, "#27ae60"], [1, "#27ae60"]],
-            hoverinfo="skip",
-        )
-    )
+    traces += _wind_arrow(series, radius)
     first = len(traces)
-
-    def moving(j: int) -> list[go.BaseTraceType]:
-        k = int(idx[j])
-        start = int(np.searchsorted(t, t[k] - cfg.trail - 1e-9, side="left"))
-        trail = start + _decimate(k - start + 1, TRAIL_POINTS)
-        return [
-            go.Scatter3d(
-                x=pos[trail, 0],
-                y=pos[trail, 1],
-                z=pos[trail, 2],
-                mode="lines",
-                line={"color": "#1f3a93", "width": 5},
-                name=f"flown, last {cfg.trail:g} s",
-            ),
-            go.Scatter3d(
-                x=[0.0, pos[k, 0]],
-                y=[0.0, pos[k, 1]],
-                z=[0.0, pos[k, 2]],
-                mode="lines",
-                line={"color": "#34495e", "width": 3},
-                name="tether",
-            ),
-            go.Scatter3d(
-                x=[pos[k, 0]],
-                y=[pos[k, 1]],
-                z=[pos[k, 2]],
-                mode="markers",
-                marker={"size": 6, "color": "#c0392b"},
-                name=f"kite, t = {series['t'][k]:.2f} s",
-            ),
-        ]
-
-    traces += moving(0)
+    traces += _moving(series, pos, int(idx[0]), cfg)
     moving_ids = list(range(first, first + 3))
-    frames = [go.Frame(data=moving(j), traces=moving_ids, name=str(j)) for j in range(idx.size)]
-    ms = round(cfg.frame_duration * 1000)
+    frames = [
+        go.Frame(data=_moving(series, pos, int(k), cfg), traces=moving_ids, name=str(j)) for j, k in enumerate(idx)
+    ]
     steps = [
         {
             "method": "animate",
-            "label": f"{series['t'][k]:.1f}",
+            "label": f"{t[k]:.1f}",
             "args": [
                 [str(j)],
                 {"mode": "immediate", "frame": {"duration": 0, "redraw": True}, "transition": {"duration": 0}},
@@ -303,35 +218,7 @@ def flight_figure(
             "camera": {"eye": {"x": -1.4, "y": -1.4, "z": 0.9}},
         },
         legend={"x": 0.0, "y": 1.0},
-        updatemenus=[
-            {
-                "type": "buttons",
-                "direction": "left",
-                "x": 0.05,
-                "y": 0.02,
-                "xanchor": "left",
-                "buttons": [
-                    {
-                        "label": "play",
-                        "method": "animate",
-                        "args": [
-                            None,
-                            {
-                                "frame": {"duration": ms, "redraw": True},
-                                "fromcurrent": True,
-                                "transition": {"duration": 0},
-                                "mode": "immediate",
-                            },
-                        ],
-                    },
-                    {
-                        "label": "pause",
-                        "method": "animate",
-                        "args": [[None], {"frame": {"duration": 0, "redraw": False}, "mode": "immediate"}],
-                    },
-                ],
-            }
-        ],
+        updatemenus=[_play_pause(round(cfg.frame_duration * 1000))],
         sliders=[
             {
                 "active": 0,
@@ -344,6 +231,138 @@ def flight_figure(
         ],
     )
     return fig
+
+
+def _wind_window(radius: float, n: int) -> list[go.BaseTraceType]:
+    """The quarter sphere of radius ``radius`` [m] above the ground, ``n`` by ``n`` points."""
+    th, ph = np.meshgrid(np.linspace(0.0, math.pi / 2, n), np.linspace(-math.pi / 2, math.pi / 2, n))
+    sx, sy, sz = radius * np.cos(th) * np.cos(ph), radius * np.cos(th) * np.sin(ph), radius * np.sin(th)
+    return [
+        go.Surface(
+            x=sx,
+            y=sy,
+            z=sz,
+            opacity=0.18,
+            showscale=False,
+            colorscale=[[0, "#7fb3d5"], [1, "#2e86c1"]],
+            surfacecolor=sz,
+            name=f"wind window (L = {radius:.0f} m)",
+            hoverinfo="skip",
+            showlegend=True,
+        )
+    ]
+
+
+def _references(series: Series, paths: Sequence[Path], radius: float) -> list[go.BaseTraceType]:
+    """The reference paths flown, on the sphere of radius ``radius`` [m]."""
+    out: list[go.BaseTraceType] = []
+    for k, ref in enumerate(_reference_points(series, paths)):
+        rp = _positions(ref[:, 0], ref[:, 1], np.full(ref.shape[0], radius))
+        out.append(
+            go.Scatter3d(
+                x=rp[:, 0],
+                y=rp[:, 1],
+                z=rp[:, 2],
+                mode="lines",
+                line={"color": "#e67e22", "width": 4},
+                name="reference path" if k == 0 else f"reference path {k + 1}",
+            )
+        )
+    return out
+
+
+def _wind_arrow(series: Series, radius: float) -> list[go.BaseTraceType]:
+    """An arrow on the ground along the wind, ``0.3 * radius`` [m] long."""
+    wind, wind_label = _wind(series)
+    w = 0.3 * radius * wind / np.hypot(*wind)
+    return [
+        go.Scatter3d(
+            x=[0.0, w[0]],
+            y=[0.0, w[1]],
+            z=[0.0, 0.0],
+            mode="lines",
+            line={"color": "#27ae60", "width": 6},
+            name=wind_label,
+        ),
+        go.Cone(
+            x=[w[0]],
+            y=[w[1]],
+            z=[0.0],
+            u=[w[0]],
+            v=[w[1]],
+            w=[0.0],
+            sizemode="absolute",
+            sizeref=0.08 * radius,
+            anchor="tail",
+            showscale=False,
+            colorscale=[[0, "#27ae60"], [1, "#27ae60"]],
+            hoverinfo="skip",
+        ),
+    ]
+
+
+def _moving(series: Series, pos: NDArray[np.float64], k: int, cfg: ReportConfig) -> list[go.BaseTraceType]:
+    """The traces of one animation frame at sample ``k``: the recent trail, the tether, the kite."""
+    t = series["t"]
+    start = int(np.searchsorted(t, t[k] - cfg.trail - 1e-9, side="left"))
+    trail = start + _decimate(k - start + 1, TRAIL_POINTS)
+    return [
+        go.Scatter3d(
+            x=pos[trail, 0],
+            y=pos[trail, 1],
+            z=pos[trail, 2],
+            mode="lines",
+            line={"color": "#1f3a93", "width": 5},
+            name=f"flown, last {cfg.trail:g} s",
+        ),
+        go.Scatter3d(
+            x=[0.0, pos[k, 0]],
+            y=[0.0, pos[k, 1]],
+            z=[0.0, pos[k, 2]],
+            mode="lines",
+            line={"color": "#34495e", "width": 3},
+            name="tether",
+        ),
+        go.Scatter3d(
+            x=[pos[k, 0]],
+            y=[pos[k, 1]],
+            z=[pos[k, 2]],
+            mode="markers",
+            marker={"size": 6, "color": "#c0392b"},
+            name=f"kite, t = {t[k]:.2f} s",
+        ),
+    ]
+
+
+def _play_pause(ms: int) -> dict[str, object]:
+    """The play and pause buttons of the animation (``ms`` [ms] per frame)."""
+    return {
+        "type": "buttons",
+        "direction": "left",
+        "x": 0.05,
+        "y": 0.02,
+        "xanchor": "left",
+        "buttons": [
+            {
+                "label": "play",
+                "method": "animate",
+                "args": [
+                    None,
+                    {
+                        "frame": {"duration": ms, "redraw": True},
+                        "fromcurrent": True,
+                        "transition": {"duration": 0},
+                        "mode": "immediate",
+                    },
+                ],
+            },
+            {
+                "label": "pause",
+                "method": "animate",
+                "args": [[None], {"frame": {"duration": 0, "redraw": False}, "mode": "immediate"}],
+            },
+        ],
+    }
 
 
 def timeseries_figure(series: Series, *, paths: Sequence[Path] = (), title: str = "") -> go.Figure:
