@@ -176,16 +176,7 @@ def flight_figure(
     traces = _wind_window(radius, cfg.sphere_resolution)
     traces += _references(series, paths, radius)
     full = _decimate(pos.shape[0], 2000)
-    traces.append(
-        go.Scatter3d(
-            x=pos[full, 0],
-            y=pos[full, 1],
-            z=pos[full, 2],
-            mode="lines",
-            line={"color": "#95a5a6", "width": 2},
-            name="trajectory (whole run)",
-        )
-    )
+    traces.append(_line(pos[full, 0], pos[full, 1], pos[full, 2], "#95a5a6", 2, "trajectory (whole run)"))
     traces += _wind_arrow(series, radius)
     first = len(traces)
     traces += _moving(series, pos, int(idx[0]), cfg)
@@ -259,14 +250,7 @@ def _references(series: Series, paths: Sequence[Path], radius: float) -> list[go
     for k, ref in enumerate(_reference_points(series, paths)):
         rp = _positions(ref[:, 0], ref[:, 1], np.full(ref.shape[0], radius))
         out.append(
-            go.Scatter3d(
-                x=rp[:, 0],
-                y=rp[:, 1],
-                z=rp[:, 2],
-                mode="lines",
-                line={"color": "#e67e22", "width": 4},
-                name="reference path" if k == 0 else f"reference path {k + 1}",
-            )
+            _line(rp[:, 0], rp[:, 1], rp[:, 2], "#e67e22", 4, "reference path" if k == 0 else f"reference path {k + 1}")
         )
     return out
 
@@ -276,14 +260,7 @@ def _wind_arrow(series: Series, radius: float) -> list[go.BaseTraceType]:
     wind, wind_label = _wind(series)
     w = 0.3 * radius * wind / np.hypot(*wind)
     return [
-        go.Scatter3d(
-            x=[0.0, w[0]],
-            y=[0.0, w[1]],
-            z=[0.0, 0.0],
-            mode="lines",
-            line={"color": "#27ae60", "width": 6},
-            name=wind_label,
-        ),
+        _line([0.0, w[0]], [0.0, w[1]], [0.0, 0.0], "#27ae60", 6, wind_label),
         go.Cone(
             x=[w[0]],
             y=[w[1]],
@@ -307,22 +284,8 @@ def _moving(series: Series, pos: NDArray[np.float64], k: int, cfg: ReportConfig)
     start = int(np.searchsorted(t, t[k] - cfg.trail - 1e-9, side="left"))
     trail = start + _decimate(k - start + 1, TRAIL_POINTS)
     return [
-        go.Scatter3d(
-            x=pos[trail, 0],
-            y=pos[trail, 1],
-            z=pos[trail, 2],
-            mode="lines",
-            line={"color": "#1f3a93", "width": 5},
-            name=f"flown, last {cfg.trail:g} s",
-        ),
-        go.Scatter3d(
-            x=[0.0, pos[k, 0]],
-            y=[0.0, pos[k, 1]],
-            z=[0.0, pos[k, 2]],
-            mode="lines",
-            line={"color": "#34495e", "width": 3},
-            name="tether",
-        ),
+        _line(pos[trail, 0], pos[trail, 1], pos[trail, 2], "#1f3a93", 5, f"flown, last {cfg.trail:g} s"),
+        _line([0.0, pos[k, 0]], [0.0, pos[k, 1]], [0.0, pos[k, 2]], "#34495e", 3, "tether"),
         go.Scatter3d(
             x=[pos[k, 0]],
             y=[pos[k, 1]],
@@ -332,6 +295,11 @@ def _moving(series: Series, pos: NDArray[np.float64], k: int, cfg: ReportConfig)
             name=f"kite, t = {t[k]:.2f} s",
         ),
     ]
+
+
+def _line(x: object, y: object, z: object, color: str, width: int, name: str) -> go.Scatter3d:
+    """A 3D line through the points ``(x, y, z)`` [m]."""
+    return go.Scatter3d(x=x, y=y, z=z, mode="lines", line={"color": color, "width": width}, name=name)
 
 
 def _play_pause(ms: int) -> dict[str, object]:
