@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,7 +45,8 @@ from .. import _validate as val
 from ..errors import ConfigurationError, StateError
 from ..system.model import KiteParameters, speed
 from ..system.paths import Path, path_error
-from .field_algebra import _boundary_candidates, _lambda0_candidates, _multipliers, _mv, _quad, _scale
+from .field_algebra import _boundary_candidates, _lambda0_candidates, _multipliers, _mv, _quad, _scale, _Scaled
+from .field_data import FieldProblem, FieldResult, field_problem, metric
 
 __all__ = [
     "CASES",
@@ -67,172 +66,7 @@ CASES = ("lambda=0", "lambda>0", "on-path", "none")
 FloatArray = NDArray[np.float64]
 
 
-# ----------------------------------------------------------------- data types
-@dataclass(frozen=True)
-class FieldProblem:
-    """Data of problem (11) at one or many points (leading shape ``K``).
-
-    Attributes
-    ----------
-    F : ndarray (..., 3, 2)
-        ``(m  e)``.
-    e : ndarray (..., 3)
-        Path error (heading wrapped) [rad].
-    m : ndarray (..., 3)
-        Path tangent ``d q_ref / d tau`` [rad].
-    S : ndarray (..., 3, 3)
-        Metric ``diag(1, cos^2 theta, 0)``.
-    g : ndarray (..., 2)
-        ``F^T Q_f e``.
-    P : ndarray (..., 2, 2)
-        ``F^T Q_f F``.
-    H : ndarray (..., 2, 2)
-        ``F^T S F``.
-    h : ndarray (..., 2)
-        ``F^T Q_f m = (||m||_{Q_f}^2, e^T Q_f m)``.
-    c : ndarray (...)
-        ``1/2 ||e||_Q^2``: right-hand side of (11b) is ``-c``.
-    s : ndarray (...)
-        Model speed [rad/s].
-    """
-
-    F: FloatArray
-    e: FloatArray
-    m: FloatArray
-    S: FloatArray
-    g: FloatArray
-    P: FloatArray
-    H: FloatArray
-    h: FloatArray
-    c: FloatArray
-    s: FloatArray
-
-    def flat(self) -> FieldProblem:
-        """The same data with the leading dimensions flattened into one of length ``K``."""
-        return FieldProblem(
-            F=self.F.reshape(-1, 3, 2),
-            e=self.e.reshape(-1, 3),
-            m=self.m.reshape(-1, 3),
-            S=self.S.reshape(-1, 3, 3),
-            g=self.g.reshape(-1, 2),
-            P=self.P.reshape(-1, 2, 2),
-            H=self.H.reshape(-1, 2, 2),
-            h=self.h.reshape(-1, 2),
-            c=self.c.reshape(-1),
-            s=self.s.reshape(-1),
-        )
-
-
-@dataclass(frozen=True)
-class FieldResult:
-    """Solution of problem (11) at one point or an array of points.
-
-    For a single point (``q`` of shape ``(3,)``) the arrays are 0-d/1-d and
-    ``case`` is a ``str``; otherwise all attributes carry the leading shape.
-
-    Attributes
-    ----------
-    v : ndarray (..., 3)
-        Field ``v = F w*`` = desired ``(theta_dot, phi_dot, gamma_dot)``
-        [rad/s]; NaN where the field does not exist.
-    w : ndarray (..., 2)
-        Optimal ``w*`` (NaN where it does not exist).
-    case : str or ndarray of str
-        ``"lambda=0"``, ``"lambda>0"``, ``"on-path"`` or ``"none"``.
-    exists : bool or ndarray of bool
-        Whether (11) has a solution (Proposition 8's existence condition;
-        here: ``s >= required_speed``).
-    mu : ndarray
-        Multiplier of (11c).
-    lam : ndarray
-        Multiplier of (11b) (``>= 0``; 0 on the path and when inactive).
-    objective : ndarray
-        Value of (11a) at ``w*``.
-    speed : ndarray
-        Model speed ``s(q)`` [rad/s].
-    required_speed : ndarray
-        Smallest speed for which (11) is feasible at this ``(q, tau)`` [rad/s].
-    heading : ndarray
-        Heading ``gamma`` [rad] that makes the model velocity point along ``v``:
-        ``atan2(cos(theta) v_phi, v_theta)`` (``+ pi`` if ``s < 0``). NaN where
-        the field does not exist.
-    kkt_residual : ndarray
-        Max-norm of the KKT conditions of (11) at the returned point
-        (stationarity, both constraints, complementarity, ``lam >= 0``).
-    error : ndarray (..., 3)
-        Path error ``e`` used [rad].
-    tangent : ndarray (..., 3)
-        Path tangent ``m`` used.
-    """
-
-    v: FloatArray
-    w: FloatArray
-    case: Any
-    exists: Any
-    mu: FloatArray
-    lam: FloatArray
-    objective: FloatArray
-    speed: FloatArray
-    required_speed: FloatArray
-    heading: FloatArray
-    kkt_residual: FloatArray
-    error: FloatArray
-    tangent: FloatArray
-
-
-# ---------------------------------------------------------------- assembling
-def metric(theta: ArrayLike) -> FloatArray:
-    """Metric ``S(theta) = diag(1, cos^2 theta, 0)`` with ``||q_dot||_S = s``, shape ``(..., 3, 3)``.
-
-    For the model ``theta_dot = s cos(gamma)``, ``phi_dot = s sin(gamma)/cos(theta)``
-    one has ``theta_dot^2 + cos^2(theta) phi_dot^2 = s^2``. The paper's
-    ``S = diag(1, 1, 0)`` is the special case ``theta = 0`` (or the model
-    without ``1/cos theta``).
-    """
-    th = np.asarray(theta, dtype=float)
-    S = np.zeros((*th.shape, 3, 3))
-    S[..., 0, 0] = 1.0
-    S[..., 1, 1] = np.cos(th) ** 2
-    return S
-
-
-def field_problem(
-    e: ArrayLike, m: ArrayLike, theta: ArrayLike, s: ArrayLike, Q: ArrayLike, Q_f: ArrayLike
-) -> FieldProblem:
-    """Assemble the data of problem (11) from error, tangent, elevation and speed.
-
-    Parameters
-    ----------
-    e, m : array_like (..., 3)
-        Path error (heading already wrapped) and path tangent.
-    theta : array_like (...)
-        Kite elevation [rad] (enters the metric ``S``).
-    s : array_like (...)
-        Model speed [rad/s].
-    Q, Q_f : array_like (3,)
-        Diagonals of the stage and terminal weights.
-    """
-    ea = np.asarray(e, dtype=float)
-    ma = np.asarray(m, dtype=float)
-    Qd = np.asarray(Q, dtype=float).reshape(3)
-    Qf = np.asarray(Q_f, dtype=float).reshape(3)
-    th = np.asarray(theta, dtype=float)
-    sa = np.asarray(s, dtype=float)
-    ea, ma = np.broadcast_arrays(ea, ma)
-    shape = ea.shape[:-1]
-    th = np.broadcast_to(th, shape)
-    sa = np.broadcast_to(sa, shape)
-    F = np.stack([ma, ea], axis=-1)
-    S = metric(th)
-    FtQf = np.swapaxes(F, -1, -2) * Qf
-    g = np.einsum("...ij,...j->...i", FtQf, ea)
-    P = FtQf @ F
-    H = np.swapaxes(F, -1, -2) @ S @ F
-    h = np.einsum("...ij,...j->...i", FtQf, ma)
-    c = 0.5 * np.sum(Qd * ea**2, axis=-1)
-    return FieldProblem(F=F, e=ea.copy(), m=ma.copy(), S=S, g=g, P=P, H=H, h=h, c=np.asarray(c), s=sa.copy())
-
-
+# ------------------------------------------------------------------- solving
 def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     """Solve problem (11) for assembled data (see :func:`field_problem`).
 
@@ -244,30 +78,7 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     sc, on_path = _scale(pb, Qf)
     K = sc.B.shape[0]
     m = pb.m.reshape(-1, 3)
-
-    cand_w = []
-    cand_case = []
-    cand_mu = []
-    w_l0, mu_l0 = _lambda0_candidates(sc)  # (K, 4, 2), (K, 4)
-    feas = np.sum(sc.g[:, None, :] * w_l0, axis=-1) + sc.c[:, None] <= 1e-10 * np.maximum(sc.c, 1e-300)[:, None]
-    w_l0 = np.where(feas[..., None], w_l0, np.nan)
-    for j in range(w_l0.shape[1]):
-        cand_w.append(w_l0[:, j])
-        cand_mu.append(mu_l0[:, j])
-        cand_case.append(0)
-    w_bd, _, s_req = _boundary_candidates(sc)
-    for j in range(2):
-        cand_w.append(w_bd[:, j])
-        cand_mu.append(np.full(K, np.nan))
-        cand_case.append(1)
-    W = np.stack(cand_w, axis=1)  # (K, C, 2)
-    with np.errstate(invalid="ignore"):
-        J = 0.5 * np.einsum("kci,kij,kcj->kc", W, sc.B, W) - np.einsum("ki,kci->kc", sc.h, W)
-    J = np.where(np.isfinite(J), J, np.inf)
-    best = np.argmin(J, axis=1)
-    wt = W[np.arange(K), best]
-    case_idx = np.asarray(cand_case)[best]
-    found = np.isfinite(J[np.arange(K), best])
+    wt, case_idx, found, mu_best, s_req = _best_candidate(sc)
 
     # on the path: w = (s/||m||_S, 0)
     ms = np.sqrt(np.einsum("ki,kij,kj->k", m, pb.S.reshape(-1, 3, 3), m))
@@ -278,7 +89,7 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
     s_req = np.where(on_path, 0.0, s_req)
 
     lam, mu = _multipliers(sc, np.nan_to_num(wt))
-    mu = np.where(case_idx == 0, np.stack(cand_mu, axis=1)[np.arange(K), best], mu)
+    mu = np.where(case_idx == 0, mu_best, mu)
     # on-path: g = 0, so lam is undetermined; report 0 and mu from the first row
     mu_on = (sc.h[:, 0] - sc.B[:, 0, 0] * w_on[:, 0]) / (
         2 * np.maximum(sc.H[:, 0, 0], 1e-300) * np.maximum(w_on[:, 0], 1e-300)
@@ -323,6 +134,35 @@ def solve_field_problem(pb: FieldProblem, Q_f: ArrayLike) -> FieldResult:
         error=pb.e.copy(),
         tangent=pb.m.copy(),
     )
+
+
+def _best_candidate(sc: _Scaled) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.bool_], FloatArray, FloatArray]:
+    """The candidate of least objective: scaled ``w``, case (0: lambda = 0, 1: lambda > 0), whether one
+    exists, its ``mu`` (case 0) and the required speed."""
+    K = sc.B.shape[0]
+    cand_w = []
+    cand_case = []
+    cand_mu = []
+    w_l0, mu_l0 = _lambda0_candidates(sc)  # (K, 4, 2), (K, 4)
+    feas = np.sum(sc.g[:, None, :] * w_l0, axis=-1) + sc.c[:, None] <= 1e-10 * np.maximum(sc.c, 1e-300)[:, None]
+    w_l0 = np.where(feas[..., None], w_l0, np.nan)
+    for j in range(w_l0.shape[1]):
+        cand_w.append(w_l0[:, j])
+        cand_mu.append(mu_l0[:, j])
+        cand_case.append(0)
+    w_bd, _, s_req = _boundary_candidates(sc)
+    for j in range(2):
+        cand_w.append(w_bd[:, j])
+        cand_mu.append(np.full(K, np.nan))
+        cand_case.append(1)
+    W = np.stack(cand_w, axis=1)  # (K, C, 2)
+    with np.errstate(invalid="ignore"):
+        J = 0.5 * np.einsum("kci,kij,kcj->kc", W, sc.B, W) - np.einsum("ki,kci->kc", sc.h, W)
+    J = np.where(np.isfinite(J), J, np.inf)
+    best = np.argmin(J, axis=1)
+    found = np.isfinite(J[np.arange(K), best])
+    mu_best = np.stack(cand_mu, axis=1)[np.arange(K), best]
+    return W[np.arange(K), best], np.asarray(cand_case)[best], found, mu_best, s_req
 
 
 def _heading(v: FloatArray, cos_th: FloatArray, s: FloatArray) -> FloatArray:
@@ -450,6 +290,21 @@ def convergence_field(
     wv = val.vector("wind", wind, 2)
     L = val.positive("tether_length", kp.tether_length if tether_length is None else tether_length, unit="m")
     z = val.finite("reel_rate", reel_rate, unit="m/s")
+    qa, ta, shape = _states(q, tau)
+    qb = np.broadcast_to(qa, (*shape, 3)).reshape(-1, 3)
+    tb = np.broadcast_to(ta, shape).reshape(-1)
+    smp = path.sample(tb)
+    e = path_error(qb, smp.q)
+    s = speed(qb.T, wv, kp.glide_ratio, L, z)
+    pb = field_problem(e, smp.m, qb[:, 0], s, Qd, Qf)
+    res = solve_field_problem(pb, Qf)
+    if shape == ():
+        return _squeeze(res)
+    return _reshape(res, shape)
+
+
+def _states(q: ArrayLike, tau: ArrayLike) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
+    """``q`` and ``tau`` as float arrays, checked (finite, inside Q), and their broadcast leading shape."""
     try:
         qa = np.asarray(q, dtype=float)
         ta = np.asarray(tau, dtype=float)
@@ -468,16 +323,7 @@ def convergence_field(
         shape = np.broadcast_shapes(qa.shape[:-1], ta.shape)
     except ValueError as exc:
         raise ConfigurationError(f"tau of shape {ta.shape} does not broadcast with q of shape {qa.shape}") from exc
-    qb = np.broadcast_to(qa, (*shape, 3)).reshape(-1, 3)
-    tb = np.broadcast_to(ta, shape).reshape(-1)
-    smp = path.sample(tb)
-    e = path_error(qb, smp.q)
-    s = speed(qb.T, wv, kp.glide_ratio, L, z)
-    pb = field_problem(e, smp.m, qb[:, 0], s, Qd, Qf)
-    res = solve_field_problem(pb, Qf)
-    if shape == ():
-        return _squeeze(res)
-    return _reshape(res, shape)
+    return qa, ta, shape
 
 
 def _reshape(r: FieldResult, shape: tuple[int, ...]) -> FieldResult:

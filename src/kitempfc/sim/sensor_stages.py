@@ -30,6 +30,7 @@ __all__ = [
     "Channel",
     "Dropout",
     "Freeze",
+    "GaussianDraws",
     "Latency",
     "MeasurementStage",
     "Noise",
@@ -85,12 +86,6 @@ def _mask(channels: tuple[Channel, ...]) -> NDArray[np.bool_]:
     return m
 
 
-def _seed(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
-
-
 def _intervals(name: str, raw: object) -> tuple[tuple[float, float], ...]:
     items = raw if isinstance(raw, (tuple, list)) else None
     if not items:
@@ -140,8 +135,29 @@ class MeasurementStage(Protocol):
         ...
 
 
+class GaussianDraws:
+    """Seeded Gaussian noise of a frozen dataclass: ``sigma * n``, ``n`` standard normal, one per entry of ``_sigma``.
+
+    The class defines ``seed`` (>= 0) and, in its ``__post_init__``, ``_sigma`` (the standard
+    deviation of each drawn number) and then calls :meth:`reset`; the numbers come from
+    ``numpy.random.default_rng(seed)``, in the order of ``_sigma``.
+    """
+
+    seed: int
+    _sigma: NDArray[np.float64]
+    _rng: np.random.Generator
+
+    def reset(self) -> None:
+        """Re-seed: the next run repeats the noise."""
+        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
+
+    def draw(self) -> NDArray[np.float64]:
+        """The next noise sample, ``sigma * n`` (a new array)."""
+        return self._sigma * self._rng.standard_normal(self._sigma.size)
+
+
 @dataclass(frozen=True)
-class Noise:
+class Noise(GaussianDraws):
     """Independent zero-mean Gaussian noise per channel.
 
     ``y + sigma * n`` with ``n`` eight standard normal numbers per sample from
@@ -173,17 +189,7 @@ class Noise:
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        raw = self.sigma_q
-        if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
-            parts: tuple[object, ...] = (raw, raw, raw)
-        elif isinstance(raw, (tuple, list, np.ndarray)):
-            parts = tuple(raw)
-        else:
-            parts = ()
-        if len(parts) != 3:
-            raise ConfigurationError(f"sigma_q must be one number or three (theta, phi, gamma) in rad, got {raw!r}")
-        names = ("sigma_q[theta]", "sigma_q[phi]", "sigma_q[gamma]")
-        sq = tuple(v.nonnegative(n, p, unit="rad") for n, p in zip(names, parts, strict=True))  # type: ignore[arg-type]
+        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
         object.__setattr__(self, "sigma_q", sq)
         sl = v.nonnegative("sigma_L", self.sigma_L, unit="m")
         sz = v.nonnegative("sigma_z", self.sigma_z, unit="m/s")
@@ -191,17 +197,13 @@ class Noise:
         sa = v.nonnegative("sigma_airspeed", self.sigma_airspeed, unit="m/s")
         for name, val in (("sigma_L", sl), ("sigma_z", sz), ("sigma_wind", sw), ("sigma_airspeed", sa)):
             object.__setattr__(self, name, val)
-        object.__setattr__(self, "seed", _seed("noise seed", self.seed))
+        object.__setattr__(self, "seed", v.seed("noise seed", self.seed))
         object.__setattr__(self, "_sigma", np.array([*sq, sl, sz, sw, sw, sa]))
         self.reset()
 
-    def reset(self) -> None:
-        """Re-seed: the next run repeats the noise."""
-        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
-
     def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y + sigma * n``."""
-        return y + self._sigma * self._rng.standard_normal(SIZE)
+        return y + self.draw()
 
 
 @dataclass(frozen=True)
@@ -370,7 +372,7 @@ class Dropout:
         if p > 1.0:
             raise ConfigurationError(f"dropout probability must be <= 1, got {p!r}")
         object.__setattr__(self, "probability", p)
-        object.__setattr__(self, "seed", _seed("dropout seed", self.seed))
+        object.__setattr__(self, "seed", v.seed("dropout seed", self.seed))
         ch = _channels("dropout channels", self.channels)
         object.__setattr__(self, "channels", ch)
         object.__setattr__(self, "_mask", _mask(ch))
