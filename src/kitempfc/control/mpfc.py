@@ -181,7 +181,7 @@ class MPFController:
             )
         self.kite = kite if kite is not None else KiteParameters()
         self.config = config if config is not None else MPFCConfig()
-        path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
+        self.config.model.check_path(path, self.kite, self.config)
         self._path = path
         self.ocp = OCP(self.config, path.family)
         self.solver_options = SQPOptions() if solver is None else solver
@@ -301,7 +301,7 @@ class MPFController:
                 f"got {path!r}. Build a new controller for another family."
             )
         if path is not self._path:
-            path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
+            self.config.model.check_path(path, self.kite, self.config)
             self._path_speed_max = self._checked_path_speed(path)
         self._path = path
 

@@ -39,14 +39,16 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from .. import _validate as v
-from ..errors import ConfigurationError
-from ..system.model import wind_components
+from ..errors import ConfigurationError, PathAssumptionError
+from ..system.model import KiteParameters, wind_components
 from ..system.plants import InputKind
 from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, StepInputs
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..system.paths import Path
     from .config import MPFCConfig
 
 __all__ = ["GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
@@ -265,6 +267,66 @@ class DynamicSteeringModel(PredictionModel):
         X[:, 4] = x0[4]
         X[:, 5] = x0[5]
         return np.full(X.shape[0] - 1, x0[4])
+
+    def required_steering(
+        self, path: Path, wind: Any, tether_length: float, reel_rate: float, glide_ratio: float, points: int = 720
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(tau, delta)``: the steering the model needs to fly ``path`` on its reference at the massless speed.
+
+        The air-relative speed is ``u = E W`` (gravity and inertia left out), the ground speed along the
+        path's course ``gamma_ref`` then ``w_par + sqrt(u^2 - w_perp^2)``, the turn rate
+        ``gamma_ref' * v_k / (L |m|_S)``; the steering is the turn law inverted at that state (NaN where
+        the crosswind exceeds ``u``: no flight along the path there).
+        """
+        g = path.grid(points)
+        q, m = g.q, g.m
+        wv = np.asarray(wind, dtype=float).reshape(2)
+        w_n, w_e, w_r = (np.asarray(c, dtype=float) for c in wind_components(q[:, 0], q[:, 1], (wv[0], wv[1])))
+        W = w_r - reel_rate
+        u = glide_ratio * W
+        gamma = q[:, 2]
+        w_par = w_n * np.cos(gamma) + w_e * np.sin(gamma)
+        w_perp = -w_n * np.sin(gamma) + w_e * np.cos(gamma)
+        with np.errstate(invalid="ignore"):
+            along = np.sqrt(u * u - w_perp * w_perp)
+            vk = w_par + along
+            chi = np.arctan2(vk * np.sin(gamma) - w_e, vk * np.cos(gamma) - w_n)
+            metric = np.hypot(m[:, 0], m[:, 1] * np.cos(q[:, 0]))
+            rate = m[:, 2] * vk / (tether_length * metric)
+            va = np.sqrt(u * u + W * W)
+            rest = self.turn_offset * va + self.gravity_gain * GRAVITY * np.cos(q[:, 0]) * np.sin(chi) / np.maximum(
+                u, self.min_speed
+            )
+            delta = (rate - rest) / (self.turn_gain * va)
+        delta[~(u > np.abs(w_perp))] = np.nan
+        return g.tau, delta
+
+    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
+        """Assumption 4 with the turn authority of the steering: ``|delta| <= delta_max`` along the path.
+
+        In the path's wind at the kite's tether length, without reeling, at the massless speed
+        (:meth:`required_steering`). Raises :class:`~kitempfc.errors.PathAssumptionError` naming where and
+        how much if the steering exceeds ``delta_max`` or the crosswind exceeds the air-relative speed.
+        """
+        tau, delta = self.required_steering(path, path.wind, kite.tether_length, 0.0, kite.glide_ratio)
+        bad = ~np.isfinite(delta)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise PathAssumptionError(
+                f"path {path.name!r} violates Assumption 4 (input admissibility) for the dynamic steering model: at "
+                f"tau = {tau[k]:.6g} the crosswind exceeds the air-relative speed E (w_r - z) in wind {path.wind} m/s",
+                assumption=4,
+                tau=float(tau[k]),
+            )
+        k = int(np.argmax(np.abs(delta)))
+        if abs(delta[k]) > self.delta_max:
+            raise PathAssumptionError(
+                f"path {path.name!r} violates Assumption 4 (input admissibility) for the dynamic steering model: at "
+                f"tau = {tau[k]:.6g} it needs the steering {delta[k]:.4g}, beyond delta_max = {self.delta_max:g} "
+                f"(wind {path.wind} m/s, L = {kite.tether_length:g} m, E = {kite.glide_ratio:.4g})",
+                assumption=4,
+                tau=float(tau[k]),
+            )
 
     def tracker(self, config: MPFCConfig) -> ModelTracker:
         return _DynamicTracker(self, config)

@@ -36,10 +36,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ..system.model import dynamics, speed
+from ..system.model import KiteParameters, dynamics, speed
 from ..system.plants import InputKind
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..system.paths import Path
     from .config import MPFCConfig
 
 __all__ = [
@@ -224,6 +225,15 @@ class PredictionModel(abc.ABC):
         """``u_1`` of the ``reference`` cold-start guess (the kite on the path, ``X`` its states) and fills
         the model's states of ``X`` in place."""
         return np.diff(X[:, 2]) / dt
+
+    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
+        """Check that the model can fly ``path`` in its wind (Assumption 4 with the model's turn authority).
+
+        The default is the paper's check: a positive speed and a turn rate within
+        :attr:`MPFCConfig.u_gamma_max` at the kinematic speed. Raises
+        :class:`~kitempfc.errors.PathAssumptionError` if not.
+        """
+        path.check_admissibility(kite, path.wind, max_turn_rate=config.u_gamma_max)
 
     @abc.abstractmethod
     def tracker(self, config: MPFCConfig) -> ModelTracker:

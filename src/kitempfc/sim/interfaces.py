@@ -46,6 +46,7 @@ __all__ = [
     "PlantState",
     "Sensor",
     "StepRecord",
+    "Winch",
 ]
 
 
@@ -165,6 +166,20 @@ class Estimator(Protocol):
         ``command`` is the controller's previous command ``(u_tau [1/s], u_gamma [rad/s])``
         (``None`` at the first sample), for filters with a prediction step.
         """
+        ...
+
+
+@runtime_checkable
+class Winch(Protocol):
+    """Maps the scheduled reel rate to the reel rate of the simulator step (a supervisor may change it)."""
+
+    def reset(self) -> None:
+        """Start a run."""
+        ...
+
+    def reel_rate(self, t: float, scheduled: float, estimate: Estimate | None) -> float:
+        """The reel rate [m/s] at time ``t`` [s], given the phase's ``scheduled`` rate [m/s] and the latest
+        estimate (``None`` before the first). Called once per simulator step."""
         ...
 
 

@@ -26,7 +26,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,18 +55,21 @@ from ..system.windfield import MannTurbulence, PowerLawProfile
 from .components import ActuatorChain, DelayActuator, IdealActuator, SaturationActuator
 from .dynamic_estimator import DynamicEstimatorConfig, DynamicKalmanEstimator
 from .estimators import KalmanEstimator, KalmanEstimatorConfig
-from .interfaces import Actuator, Estimator
+from .interfaces import Actuator, Estimator, Winch
 from .sensors import GroundAnemometer, Noise, SensorChain, TrueOutputs
 from .simulate import Phase, SimulationResult, simulate
+from .winch import ScheduledWinch, WindAdaptiveWinch
 
 __all__ = [
     "CONTROLLER_DT",
     "CONTROLLER_HORIZON",
+    "HEADING_RATE_SETUP",
     "PATH_A",
     "PATH_H",
     "STEERING_LIMIT",
     "U_GAMMA_MAX",
     "ControllerVariant",
+    "Loops",
     "PlantKind",
     "RealisticLoop",
     "RealisticSetup",
@@ -105,6 +108,13 @@ SHEAR_EXPONENT = 0.229
 ANEMOMETER_HEIGHT = 6.0
 #: Offset [rad] of the initial elevation above the path's crossing point.
 START_OFFSET = 0.05
+#: Soft speed floor [m/s] of the dynamic steering controller's plan (the kite leaves the path rather than stall).
+SPEED_FLOOR = 12.0
+#: Weight [s] of the squared rate of the set steering in the dynamic steering controller's cost.
+STEERING_RATE_WEIGHT = 0.3
+#: Estimated wind speeds [m/s] between which the dynamic steering set-up's winch goes from standing
+#: still to the scheduled reel-out speed (:class:`~kitempfc.sim.winch.WindAdaptiveWinch`).
+WINCH_LOW, WINCH_FULL = 7.5, 10.0
 
 
 class PlantKind(enum.Enum):
@@ -131,6 +141,17 @@ class ControllerVariant(enum.Enum):
     DYNAMIC_STEERING = "set-steering MPFC with the dynamic steering model and its Kalman filter"
 
 
+class Loops(enum.Enum):
+    """Which way the figure of eight is flown."""
+
+    #: climbing at the sides of the figure of eight, descending through its centre (the library's
+    #: ``lemniscate(h, a)`` with ``a > 0``)
+    UP = "up-loops: climbing turns at the sides"
+    #: descending at the sides, climbing through the centre, as the V3 flies (its traction samples at
+    #: the sides descend, ``docs/robustness.md``): ``lemniscate(h, -a)``
+    DOWN = "down-loops: descending turns at the sides"
+
+
 class Schedule(enum.Enum):
     """The reel and path schedule."""
 
@@ -155,7 +176,7 @@ class RealisticSetup:
     plant : PlantKind
         The simulated kite. Default the point-mass V3.
     controller : ControllerVariant
-        Default the u_gamma MPFC through the steering map.
+        Default ``DYNAMIC_STEERING``: the actuator-aware MPFC commanding the set steering.
     schedule : Schedule
         Default reel-out on the figure of eight.
     dead_time : float
@@ -186,11 +207,23 @@ class RealisticSetup:
     seed : int
         Seed of every random element (>= 0).
     steering_rate_limit : float
-        Rate limit [1/s] of the steering actuator (> 0; ``inf``: none). Default ``inf``.
+        Rate limit [1/s] of the steering actuator (> 0; ``inf``: none). Default 0.26 /s (identified
+        on the V3 data, ``docs/plants.md``).
+    loops : Loops
+        Which way the figure of eight is flown. Default ``Loops.DOWN``, as the V3 flies.
+    path_elevation : float
+        Mean elevation ``h`` [rad] of the reel-out lemniscate, ``0.3 <= h <= 1.0``. Default 0.60.
+    path_size : float
+        Size ``a`` [rad] of the lemniscates (``b = 4 a`` wide), ``0.03 <= a <= 0.2``. Default 0.10: with
+        the V3's actuator the down-loops of ``a = 0.08`` need the whole steering range at the sides
+        (``docs/robustness.md``).
+
+    :data:`HEADING_RATE_SETUP` is the set-up of the u_gamma MPFC (``HEADING_RATE``, no rate limit,
+    up-loops, ``a = 0.08``), the realistic default before the actuator-aware controller.
     """
 
     plant: PlantKind = PlantKind.POINT_MASS
-    controller: ControllerVariant = ControllerVariant.HEADING_RATE
+    controller: ControllerVariant = ControllerVariant.DYNAMIC_STEERING
     schedule: Schedule = Schedule.FIGURE_EIGHT
     dead_time: float = 1.0
     turbulence_intensity: float = 0.10
@@ -203,13 +236,17 @@ class RealisticSetup:
     reel_in_elevation: float = REEL_IN_H
     duration: float = 120.0
     seed: int = 0
-    steering_rate_limit: float = math.inf
+    steering_rate_limit: float = 0.26
+    loops: Loops = Loops.DOWN
+    path_elevation: float = 0.60
+    path_size: float = 0.10
 
     def __post_init__(self) -> None:
         put = object.__setattr__
         _enum("plant", self.plant, PlantKind)
         _enum("controller", self.controller, ControllerVariant)
         _enum("schedule", self.schedule, Schedule)
+        _enum("loops", self.loops, Loops)
 
         def bounded(name: str, value: Any, low: float, high: float, unit: str) -> float:
             x = v.finite(name, value, unit=unit)
@@ -231,6 +268,8 @@ class RealisticSetup:
             )
         put(self, "reel_out_speed", z)
         put(self, "reel_in_elevation", bounded("reel_in_elevation", self.reel_in_elevation, 0.4, 1.0, "rad"))
+        put(self, "path_elevation", bounded("path_elevation", self.path_elevation, 0.3, 1.0, "rad"))
+        put(self, "path_size", bounded("path_size", self.path_size, 0.03, 0.2, "rad"))
         put(self, "duration", v.positive("duration", self.duration, unit="s"))
         put(self, "seed", v.seed("seed", self.seed))
         try:
@@ -306,12 +345,16 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
     """The MPFC problem of ``setup``: N = 10, dt = 0.2 s, the dead time compensated, the bounds (and the
     dynamic steering model with the actuator's rate for ``DYNAMIC_STEERING``)."""
     if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        # no terminal constraints: with the rate-limited steering a kite far off the path (after a
+        # lull) has no plan that meets (6d) within the horizon; the terminal penalty stays
         return MPFCConfig(
             horizon=CONTROLLER_HORIZON,
             dt=CONTROLLER_DT,
             u_gamma_max=U_GAMMA_MAX,
             input_delay=setup.compensated_delay,
             tau_speed_bound=TAU_SPEED_BOUND,
+            terminal_decrease=False,
+            terminal_progress=False,
             model=dynamic_model(setup),
         )
     return MPFCConfig(
@@ -323,9 +366,22 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
     )
 
 
+#: The set-up of the u_gamma MPFC through the steering map: the realistic default before the
+#: actuator-aware controller (no actuator rate limit, up-loops of ``a = 0.08``).
+HEADING_RATE_SETUP = RealisticSetup(
+    controller=ControllerVariant.HEADING_RATE, steering_rate_limit=math.inf, loops=Loops.UP, path_size=PATH_A
+)
+
+
 def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
-    """The dynamic steering model of the V3 point mass with the set-up's actuator range and rate."""
-    return DynamicSteeringModel(delta_max=STEERING_LIMIT, rate_max=setup.steering_rate_limit)
+    """The dynamic steering model of the V3 point mass with the set-up's actuator range and rate, a soft
+    speed floor of :data:`SPEED_FLOOR` and a cost on the rate of the set steering (smooth commands)."""
+    return DynamicSteeringModel(
+        delta_max=STEERING_LIMIT,
+        rate_max=setup.steering_rate_limit,
+        speed_floor=SPEED_FLOOR,
+        steering_rate_weight=STEERING_RATE_WEIGHT,
+    )
 
 
 def _model_kite(setup: RealisticSetup) -> KiteParameters:
@@ -333,12 +389,20 @@ def _model_kite(setup: RealisticSetup) -> KiteParameters:
 
 
 def _paths(setup: RealisticSetup, kite: KiteParameters) -> tuple[Path, Path]:
-    """The reel-out figure of eight and the reel-in one, checked at the design wind and the controller's bound."""
+    """The reel-out figure of eight and the reel-in one, flown with the set-up's loops.
+
+    For the heading-rate variants checked at the design wind and the controller's bound; the dynamic
+    steering controller checks them itself with its steering authority (``check_path``).
+    """
+    size = setup.path_size
+    a = size if setup.loops is Loops.UP else -size  # a < 0: the same curve flown the other way
     kw: dict[str, Any] = {"kite": kite, "wind": (DESIGN_WIND, 0.0), "max_turn_rate": U_GAMMA_MAX}
-    out_path = lemniscate(h=PATH_H, a=PATH_A, **kw)
-    if setup.reel_in_elevation == PATH_H:
+    if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        kw = {"kite": kite, "wind": (DESIGN_WIND, 0.0), "check_admissibility": False}
+    out_path = lemniscate(h=setup.path_elevation, a=a, **kw)
+    if setup.reel_in_elevation == setup.path_elevation:
         return out_path, out_path
-    return out_path, lemniscate(h=setup.reel_in_elevation, a=PATH_A, **kw)
+    return out_path, lemniscate(h=setup.reel_in_elevation, a=a, **kw)
 
 
 #: Pumping cycle [s]: reel-out, transition, reel-in, transition.
@@ -439,6 +503,14 @@ def dynamic_estimator_config(setup: RealisticSetup, kite: KiteParameters, config
     )
 
 
+def _winch(setup: RealisticSetup) -> Winch:
+    """The dynamic steering set-up reels out slower in weak wind (:class:`WindAdaptiveWinch`); the others
+    keep the schedule."""
+    if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        return WindAdaptiveWinch(low=WINCH_LOW, full=WINCH_FULL)
+    return ScheduledWinch()
+
+
 @dataclass(frozen=True)
 class RealisticLoop:
     """The pieces of one realistic run (:func:`build_loop`); ``config`` is the MPFC's problem."""
@@ -455,6 +527,7 @@ class RealisticLoop:
     q0: tuple[float, float, float]
     tau0: float
     sim_dt: float
+    winch: Winch = field(default_factory=ScheduledWinch)
 
 
 def build_loop(
@@ -505,6 +578,7 @@ def build_loop(
         q0=q0,
         tau0=tau0,
         sim_dt=SIM_DT,
+        winch=_winch(setup),
     )
 
 
@@ -534,6 +608,7 @@ def run_setup(
         actuator=loop.actuator,
         dt=loop.sim_dt,
         tau0=loop.tau0,
+        winch=loop.winch,
     )
 
 

@@ -44,8 +44,9 @@ from ..system.paths import Path, path_error
 from ..system.plants import InputKind, KitePlant, Plant, PlantState, input_kind_of
 from ..system.wind import ConstantWind, WindField, WindModel, kite_position
 from .components import IdealActuator, PassThroughEstimator, PerfectSensor
-from .interfaces import Actuator, Estimate, Estimator, Measurement, Sensor, StepRecord
+from .interfaces import Actuator, Estimate, Estimator, Measurement, Sensor, StepRecord, Winch
 from .results import PLANT_OUTPUTS, Phase, SimulationResult
+from .winch import ScheduledWinch
 
 __all__ = ["PLANT_OUTPUTS", "Phase", "SimulationResult", "simulate"]
 
@@ -114,6 +115,7 @@ def simulate(
     dt: float | None = None,
     tau0: float | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
+    winch: Winch | None = None,
 ) -> SimulationResult:
     """Run the closed loop of ``controller`` and an independent plant.
 
@@ -158,8 +160,15 @@ def simulate(
         Called after every controller step with the step index, time,
         measurement, estimate and the controller's :class:`StepResult`
         (before the actuator acts).
+    winch : Winch, optional
+        The reel rate of each step from the phase's (:mod:`kitempfc.sim.winch`). Default
+        :class:`~kitempfc.sim.winch.ScheduledWinch`: the phase's reel rate.
     """
     setup = _setup(controller, q0, phases, wind, plant, tether_length, duration, sensor, estimator, actuator, dt)
+    winch_obj: Winch = _component(
+        "winch", winch, Winch, ScheduledWinch(), "reset() and reel_rate(t, scheduled, estimate)"
+    )
+    winch_obj.reset()
     if tau0 is None:
         controller.reset()
     else:
@@ -170,7 +179,7 @@ def simulate(
     state = setup.plant.reset(setup.q0, setup.L0)
     log = _Log(setup.n)
     start = time.perf_counter()
-    _run_loop(controller, phases, setup, state, log, on_step, progress)
+    _run_loop(controller, phases, setup, state, log, on_step, progress, winch_obj)
     wall = time.perf_counter() - start
     return log.result(setup, phases, wall, name, meta)
 
@@ -378,6 +387,7 @@ def _run_loop(
     log: _Log,
     on_step: Callable[[StepRecord], None] | None,
     progress: Callable[[int, int], None] | None,
+    winch: Winch,
 ) -> None:
     """The closed loop, step by step, into ``log`` (hot path: locals, scalar maths)."""
     q, L = state.q, state.L
@@ -397,6 +407,8 @@ def _run_loop(
     meas: Measurement
     est: Estimate
     command: NDArray[np.float64] | None = None
+    latest: Estimate | None = None  # the winch sees the estimate of the last controller sample
+    reel = winch.reel_rate
     t_c = 0.0
     for k in range(n):
         t = k * dt
@@ -406,7 +418,7 @@ def _run_loop(
             wv = np.asarray(wind_model(t), dtype=float)  # type: ignore[operator]
         else:  # the horizontal wind at the kite
             wv = np.asarray(wind_at(t, kite_position(float(q[0]), float(q[1]), L)), dtype=float)[:2]
-        z = ph.reel_rate
+        z = reel(t, ph.reel_rate, latest)
         if k % ratio == 0:
             if idx != active:
                 controller.set_path(ph.path)
@@ -414,6 +426,7 @@ def _run_loop(
                 active = idx
             meas = measure(t, state, reel_rate=z, wind=wv)
             est = estimate(meas, command=command)
+            latest = est
             extra: dict[str, float] = {}  # what the estimator knows beyond (q, L, z, wind)
             if not math.isnan(est.kite_speed):
                 extra["kite_speed"] = est.kite_speed
