@@ -45,6 +45,12 @@ METRIC_LABELS: dict[str, str] = {
     "m_crashed": "crash rate",
     "m_stalled": "stalled rate",
     "m_aliasing": "aliasing rate",
+    "m_converged": "convergence rate",
+    "m_max_distance_after_convergence": "max distance after convergence [rad]",
+    "m_max_distance_after_convergence_m": "max distance after convergence [m]",
+    "m_rms_distance_t20": "RMS distance, t >= 20 s [rad]",
+    "m_bad_commands": "bad commands [count]",
+    "m_wind_estimated_final": "final estimated wind speed [m/s]",
     FAILED: "run failure rate",
 }
 

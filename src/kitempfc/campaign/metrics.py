@@ -10,6 +10,14 @@ Safety metrics, always kept: ``crashed`` (1 when the elevation reached
 came from the fallback chain), ``nonfinite_commands`` and ``out_of_bound_commands``
 (commands applied that are not finite, or with ``u_tau < 0`` or ``|u_gamma| >
 u_gamma_max``; must be 0).
+
+The robustness metrics (those of ``kitempfc robustness``, :data:`ROBUSTNESS_METRICS`, kept in every
+realistic run): ``converged`` (1 when the first phase converged by the rule), the maximum geometric
+distance to the path after convergence ``max_distance_after_convergence`` [rad] and ``_m`` [m],
+``rms_distance_t20`` (the RMS geometric distance over ``t >= min(20 s, duration / 2)`` [rad],
+defined for every run that stays in Q), ``bad_commands`` (controller samples whose command is not
+finite or has ``u_tau < 0`` or ``|u_gamma| > u_gamma_max``) and ``wind_estimated_final`` (the
+speed [m/s] of the wind the controller is told at the end).
 """
 
 from __future__ import annotations
@@ -19,12 +27,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis.metrics import DEFAULT_DWELL, DEFAULT_TOL, compute_metrics
+from ..analysis.metrics import DEFAULT_DWELL, DEFAULT_TOL, RunMetrics, compute_metrics, distance_series
 from ..sim.simulate import SimulationResult
 from ..system.model import wrap_angle
 from ..system.paths import Path
 
-__all__ = ["ALWAYS_KEPT", "CRASH_THETA", "DEFAULT_METRICS", "METRICS", "TIMING_METRICS", "run_metrics"]
+__all__ = [
+    "ALWAYS_KEPT",
+    "CRASH_THETA",
+    "DEFAULT_METRICS",
+    "METRICS",
+    "REALISTIC_KEPT",
+    "ROBUSTNESS_METRICS",
+    "TIMING_METRICS",
+    "TRANSIENT",
+    "bad_commands",
+    "robustness_metrics",
+    "run_metrics",
+]
 
 #: Elevation [rad] at or below which a run counts as crashed.
 CRASH_THETA = 0.05
@@ -75,14 +95,41 @@ _OWN = (
 )
 #: Counts of injected faults (kept when the spec injects faults, see :mod:`kitempfc.campaign.faults`).
 FAULT_METRICS = ("faults_nan", "faults_frozen", "faults_dropout", "faults_solver")
+#: The robustness metrics (see the module docstring).
+ROBUSTNESS_METRICS = (
+    "converged",
+    "max_distance_after_convergence",
+    "max_distance_after_convergence_m",
+    "rms_distance_t20",
+    "bad_commands",
+    "wind_estimated_final",
+)
 #: Every metric name.
-METRICS: tuple[str, ...] = _RUN_METRICS + _OWN + FAULT_METRICS
+METRICS: tuple[str, ...] = _RUN_METRICS + _OWN + FAULT_METRICS + ROBUSTNESS_METRICS
 #: Metrics measured in wall time: they differ from one execution to the next.
 TIMING_METRICS = frozenset(
     {"solve_mean", "solve_median", "solve_p99", "solve_max", "solve_p95", "sim_seconds_per_wall_second"}
 )
 #: Kept whatever the spec lists.
 ALWAYS_KEPT = ("crashed", "fallback_steps", "nonfinite_commands", "out_of_bound_commands")
+#: Kept in every run of a realistic spec: the robustness metrics and the others the robustness tables show.
+REALISTIC_KEPT = (
+    "converged",
+    "converge_time",
+    "rms_distance_after_convergence",
+    "rms_distance_after_convergence_m",
+    "max_distance_after_convergence",
+    "max_distance_after_convergence_m",
+    "rms_distance_t20",
+    "bad_commands",
+    "aliasing",
+    "stalled",
+    "failures",
+    "solve_mean",
+    "wind_estimated_final",
+)
+#: Transient [s] left out of ``rms_distance_t20`` (half the run when that is shorter).
+TRANSIENT = 20.0
 #: Kept when the spec gives no ``metrics``.
 DEFAULT_METRICS = (
     "converge_time",
@@ -127,14 +174,52 @@ def initial_errors(q0: np.ndarray, path: Path) -> tuple[float, float]:
     return float(path.distance(q0)), float(abs(wrap_angle(q0[2] - gamma_ref)))
 
 
+def bad_commands(u: np.ndarray, u_gamma_max: float) -> int:
+    """Rows of the commands ``u`` (``(u_tau, u_gamma)`` per row) that are not finite, or with ``u_tau < 0``
+    or ``|u_gamma| > u_gamma_max`` (``u_gamma_max`` [rad/s], with a tolerance of 1e-9)."""
+    finite = np.isfinite(u).all(axis=1)
+    inside = (u[:, 0] >= -1e-9) & (np.abs(u[:, 1]) <= u_gamma_max + 1e-9)
+    return int(np.sum(~(finite & inside)))
+
+
+def robustness_metrics(
+    result: SimulationResult, metrics: RunMetrics, *, u_gamma_max: float, duration: float
+) -> dict[str, float]:
+    """The robustness metrics of a completed run (module docstring) from its :class:`RunMetrics`.
+
+    ``u_gamma_max`` [rad/s]: the controller's command bound; ``duration`` [s]: the run's length
+    (the window of ``rms_distance_t20`` starts at ``min(TRANSIENT, duration / 2)``).
+    """
+    d = distance_series(result)
+    late = result.t >= min(TRANSIENT, 0.5 * duration)
+    converged = bool(np.isfinite(metrics.converge_time))
+    after = result.t >= metrics.converge_time - 1e-9 if converged else np.zeros(result.t.size, dtype=bool)
+    d_conv = d[after]
+    return {
+        "converged": float(converged),
+        "max_distance_after_convergence": float(np.max(d_conv)) if d_conv.size else math.nan,
+        "max_distance_after_convergence_m": float(np.max(d_conv * result.L[after])) if d_conv.size else math.nan,
+        "rms_distance_t20": float(np.sqrt(np.mean(d[late] ** 2))),
+        "bad_commands": float(bad_commands(result.u[result.sampled], u_gamma_max)),
+        "wind_estimated_final": float(np.hypot(*result.wind_estimated[-1])),
+    }
+
+
 def run_metrics(
-    result: SimulationResult, *, u_gamma_max: float, tol: float = DEFAULT_TOL, dwell: float = DEFAULT_DWELL
+    result: SimulationResult,
+    *,
+    u_gamma_max: float,
+    tol: float = DEFAULT_TOL,
+    dwell: float = DEFAULT_DWELL,
+    duration: float | None = None,
 ) -> dict[str, float]:
     """Every metric of a completed run except the fault counts and the initial errors.
 
-    ``tol`` [rad] and ``dwell`` [s]: the convergence rule (:func:`~kitempfc.analysis.metrics.compute_metrics`).
+    ``tol`` [rad] and ``dwell`` [s]: the convergence rule (:func:`~kitempfc.analysis.metrics.compute_metrics`);
+    ``duration`` [s]: the run's length (default: the result's samples times its step).
     """
-    m = compute_metrics(result, tol=tol, dwell=dwell).as_row()
+    rm = compute_metrics(result, tol=tol, dwell=dwell)
+    m = rm.as_row()
     out = {name: float(m[name]) for name in _RUN_METRICS}
     rows = result.sampled if result.sampled.size == result.t.size and result.sampled.any() else slice(None)
     pos = np.hypot(result.e[:, 0], result.e[:, 1])
@@ -154,11 +239,14 @@ def run_metrics(
         nonfinite_commands=float(check.nonfinite),
         out_of_bound_commands=float(check.out_of_bound),
     )
+    length = duration if duration is not None else result.t.size * result.dt
+    out.update(robustness_metrics(result, rm, u_gamma_max=u_gamma_max, duration=length))
     return out
 
 
 def crashed_metrics() -> dict[str, float]:
-    """The metrics of a run stopped because the plant left Q: crashed, the rest undefined."""
+    """The metrics of a run stopped because the plant left Q: crashed and not converged, the rest undefined."""
     out = dict.fromkeys(METRICS, math.nan)
     out["crashed"] = 1.0
+    out["converged"] = 0.0
     return out
