@@ -1,11 +1,21 @@
-"""One run of a campaign: its set-up resolved and built, flown, measured; failures recorded, never raised.
+"""One run of a campaign, in one direction: described, built, flown, measured; failures recorded, never raised.
 
-:func:`build_run` resolves the scenario, the components and the varied values of a
-:class:`~kitempfc.campaign.plan.PlannedRun` and builds the closed loop (the controller from the
-per-process cache); :func:`execute_run` flies it and returns the results row. A run that raises
-is recorded with ``status = "failed"`` and the error's text; a plant leaving Q is a crash
-(``status = "ok"``, ``m_crashed = 1``, the error text kept, the closed-loop metrics NaN).
-:func:`prepare` builds every controller once in the calling process before workers start.
+:func:`execute_run` chains four steps, each using only what the step before gives it:
+
+1. :func:`describe` turns the spec and a :class:`~kitempfc.campaign.plan.PlannedRun` into a run
+   description, once: a :class:`ScenarioRun` (the scenario, the kite, the initial state and the
+   components with the varied values put in);
+2. :func:`assemble` builds its closed loop (:class:`Loop`): the components from the registries and
+   the controller from the per-process cache; then the spec's faults around the sensor, the
+   estimator and the controller;
+3. :func:`fly` flies it (:func:`~kitempfc.sim.simulate.simulate`) and takes the result into the
+   frame it is judged in; a plant leaving Q ends the flight as a crash;
+4. :func:`measure` computes the metrics (:func:`~kitempfc.campaign.metrics.run_metrics`), and
+   :func:`execute_run` makes the results row.
+
+A run that raises is recorded with ``status = "failed"`` and the error's text; a plant leaving Q
+is a crash (``status = "ok"``, ``m_crashed = 1``, the error text kept, the closed-loop metrics
+NaN). :func:`prepare` builds every controller once in the calling process before workers start.
 """
 
 from __future__ import annotations
@@ -13,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,16 +35,28 @@ from ..sim.scenarios import get_scenario
 from ..sim.simulate import PLANT_OUTPUTS, Phase, SimulationResult, simulate
 from ..system.model import KiteParameters
 from ..system.wind import ConstantWind, GustyWind
+from ._parse import Options
 from .components import BuildContext, ComponentKind, build_component
 from .controllers import ControllerSetup, cached_controller, limited_backend
-from .faults import FaultCounts, FaultySensor, HoldLastEstimator, SolverFaultController
+from .faults import FaultConfig, FaultCounts, FaultySensor, HoldLastEstimator, SolverFaultController
 from .metrics import crashed_metrics, initial_errors, run_metrics
 from .plan import PlannedRun
 from .spec import CampaignSpec, ComponentSpec, ControllerSpec
 from .store import SERIES_COLUMNS
 from .variations import TargetKind
 
-__all__ = ["RunOutcome", "build_run", "execute_run", "prepare"]
+__all__ = [
+    "Flight",
+    "Loop",
+    "RunOutcome",
+    "ScenarioRun",
+    "assemble",
+    "describe",
+    "execute_run",
+    "fly",
+    "measure",
+    "prepare",
+]
 
 _LEFT_Q = "the plant left the state space Q"
 
@@ -46,23 +69,24 @@ class RunOutcome:
     series: dict[str, np.ndarray] | None = None
 
 
-@dataclass
-class _Built:
-    """The closed loop of one run, ready to simulate."""
+# ------------------------------------------------------------------ 1. the run description
+@dataclass(frozen=True)
+class ScenarioRun:
+    """A run on a scenario's loop with everything resolved: ``components`` are ``(kind, name, parameters)``
+    with the varied values put in, ``seed`` the point's (each component's seed derives from it)."""
 
-    controller: Any
-    q0: np.ndarray
-    phases: tuple[Phase, ...]
-    wind: Any
-    plant: Any
-    sensor: Any
-    estimator: Any
-    actuator: Any
+    scenario: str
     kite: KiteParameters
+    q0: tuple[float, float, float]
+    components: tuple[tuple[ComponentKind, str, Options], ...]
+    controller: ControllerSpec
     duration: float
     dt: float | None
-    counts: FaultCounts = field(default_factory=FaultCounts)
-    path: Any = None
+    reel_rate: float
+    seed: int
+
+
+RunDescription = ScenarioRun
 
 
 def _sub_seed(seed: int, k: int) -> int:
@@ -99,18 +123,17 @@ _DEFAULT_COMPONENT = {
 }
 
 
-def build_run(spec: CampaignSpec, run: PlannedRun) -> _Built:
-    """Resolve the set-up of ``run`` (scenario, components, varied values) and build its closed loop."""
-    sc = get_scenario(spec.setup.scenario)
+def describe(spec: CampaignSpec, run: PlannedRun) -> RunDescription:
+    """The run description of ``run``: the spec's set-up with the run's varied values put in."""
     values = dict(run.params)
-    by_target = {v.target: v.name for v in spec.variations}
+    sc = get_scenario(spec.setup.scenario)
     kite_kw = {"glide_ratio": sc.kite.glide_ratio, "tether_length": sc.kite.tether_length, **dict(spec.setup.kite)}
     q0 = list(spec.setup.q0 if spec.setup.q0 is not None else sc.q0)
     comp_params: dict[ComponentKind, tuple[str, dict[str, Any]]] = {}
     for c in spec.setup.components:
         comp_params[c.kind] = (c.name, dict(c.params))
-    for target, name in by_target.items():
-        val = values[name]
+    for v in spec.variations:
+        target, val = v.target, values[v.name]
         if target.kind is TargetKind.INITIAL:
             q0[("theta", "phi", "gamma").index(target.parameter)] = float(val)
         elif target.kind is TargetKind.KITE:
@@ -124,66 +147,167 @@ def build_run(spec: CampaignSpec, run: PlannedRun) -> _Built:
                 elif kind in _DEFAULT_COMPONENT:
                     comp_params[kind] = (_DEFAULT_COMPONENT[kind], {})
                 else:
-                    raise ConfigurationError(f"vary.{name} sets {target} but the spec has no setup.{kind.value}")
-            if target.kind is not TargetKind.INITIAL:
-                p = comp_params[kind][1]
-                p[target.parameter] = int(val) if target.parameter == "seed" and isinstance(val, float) else val
+                    raise ConfigurationError(f"vary.{v.name} sets {target} but the spec has no setup.{kind.value}")
+            p = comp_params[kind][1]
+            p[target.parameter] = int(val) if target.parameter == "seed" and isinstance(val, float) else val
     try:
         kite = KiteParameters(**kite_kw)
     except ConfigurationError as exc:
         raise ConfigurationError(f"setup.kite: {exc}") from None
-    config = sc.config
-    dt_c = config.dt
+    return ScenarioRun(
+        scenario=sc.name,
+        kite=kite,
+        q0=(float(q0[0]), float(q0[1]), float(q0[2])),
+        components=tuple((kind, name, tuple(params.items())) for kind, (name, params) in comp_params.items()),
+        controller=run.controller,
+        duration=spec.duration if spec.duration is not None else sc.duration,
+        dt=spec.setup.dt,
+        reel_rate=spec.setup.reel_rate,
+        seed=run.seed,
+    )
+
+
+# ------------------------------------------------------------------ 2. the closed loop
+@dataclass
+class Loop:
+    """The closed loop of one run, ready to fly.
+
+    ``frame`` [rad] is the azimuth of the frame the path is flown in (0: the ground frame) and
+    ``evaluate`` takes a result into that frame; ``counts`` are the faults injected.
+    """
+
+    controller: Any
+    q0: np.ndarray
+    phases: tuple[Phase, ...]
+    wind: Any
+    plant: Any
+    sensor: Any
+    estimator: Any
+    actuator: Any
+    tether_length: float
+    duration: float
+    dt: float | None
+    tau0: float | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    frame: float = 0.0
+    evaluate: Callable[[SimulationResult], SimulationResult] | None = None
+    counts: FaultCounts = field(default_factory=FaultCounts)
+
+
+def _scenario_loop(d: ScenarioRun) -> Loop:
+    sc = get_scenario(d.scenario)
+    comp_params = {kind: (name, dict(params)) for kind, name, params in d.components}
+    dt_c = sc.config.dt
 
     def build(kind: ComponentKind) -> Any:
         if kind not in comp_params:
             return None
         name, params = comp_params[kind]
-        ctx = BuildContext(kite, _sub_seed(run.seed, list(ComponentKind).index(kind)), dt_c)
+        ctx = BuildContext(d.kite, _sub_seed(d.seed, list(ComponentKind).index(kind)), dt_c)
         return build_component(kind, name, params, ctx, key=f"setup.{kind.value}")
 
-    duration = spec.duration if spec.duration is not None else sc.duration
     path = build(ComponentKind.PATH)
     if path is not None:
-        phases: tuple[Phase, ...] = (Phase("fly", path, duration, spec.setup.reel_rate),)
-        path_key: Any = comp_params[ComponentKind.PATH]
-        path_key = (path_key[0], tuple(sorted(path_key[1].items())))
+        phases: tuple[Phase, ...] = (Phase("fly", path, d.duration, d.reel_rate),)
+        name, params = comp_params[ComponentKind.PATH]
+        path_key: Any = (name, tuple(sorted(params.items())))
     else:
         phases = sc.phases
         path_key = ("scenario", sc.name)
-    ctrl_setup = ControllerSetup(phases[0].path, kite, config)
-    controller = cached_controller(run.controller, ctrl_setup, path_key)
+    controller = cached_controller(d.controller, ControllerSetup(phases[0].path, d.kite, sc.config), path_key)
     wind = build(ComponentKind.WIND)
-    sensor = build(ComponentKind.SENSOR)
-    estimator = build(ComponentKind.ESTIMATOR)
-    built = _Built(
+    return Loop(
         controller=controller,
-        q0=np.asarray(q0, dtype=float),
+        q0=np.asarray(d.q0, dtype=float),
         phases=phases,
         wind=wind if wind is not None else sc.wind,
         plant=build(ComponentKind.PLANT),
-        sensor=sensor,
-        estimator=estimator,
+        sensor=build(ComponentKind.SENSOR),
+        estimator=build(ComponentKind.ESTIMATOR),
         actuator=build(ComponentKind.ACTUATOR),
-        kite=kite,
-        duration=duration,
-        dt=spec.setup.dt,
-        path=phases[0].path,
+        tether_length=d.kite.tether_length,
+        duration=d.duration,
+        dt=d.dt,
     )
-    faults = spec.faults
+
+
+def _with_faults(loop: Loop, faults: FaultConfig, seed: int) -> Loop:
+    """``loop`` with the faulty sensor (and the holding estimator) and the one-iteration solves of ``faults``."""
     if faults.sensor_faults:
         from ..sim.components import PerfectSensor
 
-        built.sensor = FaultySensor(
-            sensor if sensor is not None else PerfectSensor(), faults, _sub_seed(run.seed, 100), built.counts
+        estimator = loop.estimator
+        loop.sensor = FaultySensor(
+            loop.sensor if loop.sensor is not None else PerfectSensor(), faults, _sub_seed(seed, 100), loop.counts
         )
         if faults.guard:
-            built.estimator = HoldLastEstimator(estimator) if estimator is not None else HoldLastEstimator()
+            loop.estimator = HoldLastEstimator(estimator) if estimator is not None else HoldLastEstimator()
     if faults.solver_rate > 0:
-        built.controller = SolverFaultController(
-            controller, limited_backend(controller), faults.solver_rate, _sub_seed(run.seed, 101), built.counts
+        loop.controller = SolverFaultController(
+            loop.controller, limited_backend(loop.controller), faults.solver_rate, _sub_seed(seed, 101), loop.counts
         )
-    return built
+    return loop
+
+
+def assemble(description: RunDescription, faults: FaultConfig) -> Loop:
+    """The closed loop of ``description`` with ``faults`` injected."""
+    return _with_faults(_scenario_loop(description), faults, description.seed)
+
+
+# ------------------------------------------------------------------ 3. the flight
+@dataclass(frozen=True)
+class Flight:
+    """A flown loop: its result in the frame it is judged in, or ``None`` and the message of a crash."""
+
+    result: SimulationResult | None
+    crash: str = ""
+
+
+def fly(loop: Loop, *, name: str) -> Flight:
+    """Fly ``loop``; a plant leaving Q is a crash (``result`` None), any other error is raised."""
+    try:
+        res = simulate(
+            loop.controller,
+            loop.q0,
+            loop.phases,
+            wind=loop.wind,
+            plant=loop.plant,
+            tether_length=loop.tether_length,
+            duration=loop.duration,
+            name=name,
+            meta=loop.meta,
+            sensor=loop.sensor,
+            estimator=loop.estimator,
+            actuator=loop.actuator,
+            dt=loop.dt,
+            tau0=loop.tau0,
+        )
+    except StateError as exc:
+        if _LEFT_Q not in str(exc):
+            raise
+        return Flight(None, str(exc))
+    return Flight(loop.evaluate(res) if loop.evaluate is not None else res)
+
+
+# ------------------------------------------------------------------ 4. the metrics and the row
+def measure(spec: CampaignSpec, loop: Loop, flight: Flight) -> dict[str, float]:
+    """The metrics kept by ``spec`` (:attr:`~kitempfc.campaign.spec.CampaignSpec.metric_columns`) of ``flight``."""
+    q0 = loop.q0 - np.array([0.0, loop.frame, 0.0]) if loop.frame else loop.q0
+    d0, h0 = initial_errors(q0, loop.phases[0].path)
+    if flight.result is None:
+        values = crashed_metrics()
+    else:
+        values = run_metrics(
+            flight.result,
+            u_gamma_max=float(loop.controller.command_bound),
+            tol=spec.tol,
+            dwell=spec.dwell,
+            duration=loop.duration,
+        )
+    values.update(distance0=d0, heading_error0=h0)
+    if spec.faults.enabled:
+        values.update(loop.counts.as_metrics())
+    return {k: float(values.get(k, math.nan)) for k in spec.metric_columns}
 
 
 def _series(res: SimulationResult) -> dict[str, np.ndarray]:
@@ -195,50 +319,26 @@ def _series(res: SimulationResult) -> dict[str, np.ndarray]:
     return out
 
 
+def _error_text(exc: BaseException) -> str:
+    error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    if not isinstance(exc, KiteMPFCError):
+        error += " | " + traceback.format_exc(limit=3).strip().splitlines()[-2].strip()
+    return error
+
+
 def execute_run(spec: CampaignSpec, run: PlannedRun) -> RunOutcome:
     """Run ``run`` of ``spec``; never raises for a failure of the run itself (recorded in the row)."""
     t0 = time.perf_counter()
-    metrics = dict.fromkeys(spec.metric_columns, math.nan)
-    status, error, series = "ok", "", None
+    series = None
     try:
-        b = build_run(spec, run)
-        if spec.faults.enabled:
-            metrics.update({k: v for k, v in b.counts.as_metrics().items() if k in metrics})
-        d0, h0 = initial_errors(b.q0, b.path)
-        try:
-            res = simulate(
-                b.controller,
-                b.q0,
-                b.phases,
-                wind=b.wind,
-                plant=b.plant,
-                tether_length=b.kite.tether_length,
-                duration=b.duration,
-                name=f"run-{run.run_id}",
-                sensor=b.sensor,
-                estimator=b.estimator,
-                actuator=b.actuator,
-                dt=b.dt,
-            )
-        except StateError as exc:
-            if _LEFT_Q not in str(exc):
-                raise
-            values = crashed_metrics()
-            error = str(exc)
-        else:
-            u_max = float(b.controller.command_bound)
-            values = run_metrics(res, u_gamma_max=u_max, tol=spec.tol, dwell=spec.dwell)
-            if spec.series:
-                series = _series(res)
-        values.update(distance0=d0, heading_error0=h0)
-        if spec.faults.enabled:
-            values.update(b.counts.as_metrics())
-        metrics = {k: float(values.get(k, math.nan)) for k in metrics}
+        loop = assemble(describe(spec, run), spec.faults)
+        flight = fly(loop, name=f"run-{run.run_id}")
+        metrics = measure(spec, loop, flight)
+        status, error = "ok", flight.crash
+        if spec.series and flight.result is not None:
+            series = _series(flight.result)
     except Exception as exc:  # a run's failure is recorded, never raised
-        status = "failed"
-        error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        if not isinstance(exc, KiteMPFCError):
-            error += " | " + traceback.format_exc(limit=3).strip().splitlines()[-2].strip()
+        status, error = "failed", _error_text(exc)
         metrics = dict.fromkeys(spec.metric_columns, math.nan)
     row: dict[str, Any] = {
         "spec_hash": spec.spec_hash,
@@ -264,7 +364,6 @@ def prepare(spec: CampaignSpec, runs: tuple[PlannedRun, ...]) -> None:
     """
     seen: set[ControllerSpec] = set()
     for run in runs:
-        if run.controller in seen:
-            continue
-        seen.add(run.controller)
-        build_run(spec, run)
+        if run.controller not in seen:
+            seen.add(run.controller)
+            assemble(describe(spec, run), spec.faults)
