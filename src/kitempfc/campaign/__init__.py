@@ -1,13 +1,14 @@
 """Campaigns: many seeded closed-loop runs from a TOML spec, on a local pool or a Dask cluster, into Parquet.
 
 * :mod:`.spec` -- the specification (:func:`load_spec`, :class:`CampaignSpec`), with
-  :mod:`.variations` (the varied quantities) and :mod:`.tomlwrite` (specs written as TOML);
+  :mod:`.variations` (the varied quantities), :mod:`.realistic` (the ``[realistic]`` table: the
+  realistic set-up's fields as TOML values) and :mod:`.tomlwrite` (specs written as TOML);
 * :mod:`.components` -- the registry of set-up components (:func:`register_component`);
 * :mod:`.controllers` -- the registry of controllers (:func:`register_controller`);
 * :mod:`.faults` -- fault injection (faulty sensor, holding estimator, one-iteration solver);
 * :mod:`.metrics` -- the per-run metrics;
 * :mod:`.plan` -- the planned runs and their seeds (:func:`plan_runs`);
-* :mod:`.execute` -- one run: set-up, flight, metrics, failures recorded;
+* :mod:`.execute` -- one run: described, built, flown, measured; failures recorded;
 * :mod:`.runner` -- the runs on the local pool or a Dask cluster, into the store (:func:`run_campaign`);
 * :mod:`.store` -- the Parquet store (:func:`read_results`, :func:`read_series`);
 * :mod:`.cli` -- ``kitempfc campaign``.

@@ -60,7 +60,9 @@ class ControllerSpec:
     """A controller to compare: ``label`` (the results' ``controller`` column), registered ``kind``, options.
 
     ``config``: fields of :class:`~kitempfc.ocp.MPFCConfig`; ``solver``: fields of the
-    kind's solver options; ``options``: further keywords of the controller's factory.
+    kind's solver options; ``options``: further keywords of the controller's factory. In a
+    realistic spec (:mod:`kitempfc.campaign.realistic`) ``kind`` is ``"realistic"`` and
+    ``options`` are the :class:`~kitempfc.sim.realistic.RealisticSetup` fields the entry changes.
     """
 
     label: str

@@ -4,12 +4,14 @@
 
 1. :func:`describe` turns the spec and a :class:`~kitempfc.campaign.plan.PlannedRun` into a run
    description, once: a :class:`ScenarioRun` (the scenario, the kite, the initial state and the
-   components with the varied values put in);
+   components with the varied values put in) or a :class:`RealisticRun` (the
+   :class:`~kitempfc.sim.realistic.RealisticSetup`, :mod:`kitempfc.campaign.realistic`);
 2. :func:`assemble` builds its closed loop (:class:`Loop`): the components from the registries and
-   the controller from the per-process cache; then the spec's faults around the sensor, the
-   estimator and the controller;
+   the controller from the per-process cache, or :func:`~kitempfc.sim.realistic.build_loop`; then
+   the spec's faults around the sensor, the estimator and the controller;
 3. :func:`fly` flies it (:func:`~kitempfc.sim.simulate.simulate`) and takes the result into the
-   frame it is judged in; a plant leaving Q ends the flight as a crash;
+   frame it is judged in (a ``WIND_FRAME`` set-up's wind frame, :func:`~kitempfc.sim.realistic.evaluated`);
+   a plant leaving Q ends the flight as a crash;
 4. :func:`measure` computes the metrics (:func:`~kitempfc.campaign.metrics.run_metrics`), and
    :func:`execute_run` makes the results row.
 
@@ -31,6 +33,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ConfigurationError, KiteMPFCError, StateError
+from ..sim.realistic import ControllerVariant, RealisticSetup, build_loop, controller_config, evaluated
 from ..sim.scenarios import get_scenario
 from ..sim.simulate import PLANT_OUTPUTS, Phase, SimulationResult, simulate
 from ..system.model import KiteParameters
@@ -41,6 +44,7 @@ from .controllers import ControllerSetup, cached_controller, limited_backend
 from .faults import FaultConfig, FaultCounts, FaultySensor, HoldLastEstimator, SolverFaultController
 from .metrics import crashed_metrics, initial_errors, run_metrics
 from .plan import PlannedRun
+from .realistic import setup_of
 from .spec import CampaignSpec, ComponentSpec, ControllerSpec
 from .store import SERIES_COLUMNS
 from .variations import TargetKind
@@ -48,6 +52,7 @@ from .variations import TargetKind
 __all__ = [
     "Flight",
     "Loop",
+    "RealisticRun",
     "RunOutcome",
     "ScenarioRun",
     "assemble",
@@ -86,7 +91,15 @@ class ScenarioRun:
     seed: int
 
 
-RunDescription = ScenarioRun
+@dataclass(frozen=True)
+class RealisticRun:
+    """A run of the realistic closed loop: its set-up, and the point's ``seed`` (for the faults)."""
+
+    setup: RealisticSetup
+    seed: int
+
+
+RunDescription = ScenarioRun | RealisticRun
 
 
 def _sub_seed(seed: int, k: int) -> int:
@@ -125,6 +138,8 @@ _DEFAULT_COMPONENT = {
 
 def describe(spec: CampaignSpec, run: PlannedRun) -> RunDescription:
     """The run description of ``run``: the spec's set-up with the run's varied values put in."""
+    if spec.realistic is not None:
+        return _describe_realistic(spec, spec.realistic, run)
     values = dict(run.params)
     sc = get_scenario(spec.setup.scenario)
     kite_kw = {"glide_ratio": sc.kite.glide_ratio, "tether_length": sc.kite.tether_length, **dict(spec.setup.kite)}
@@ -167,13 +182,20 @@ def describe(spec: CampaignSpec, run: PlannedRun) -> RunDescription:
     )
 
 
+def _describe_realistic(spec: CampaignSpec, base: Options, run: PlannedRun) -> RealisticRun:
+    values = dict(run.params)
+    fields = {v.target.parameter: values[v.name] for v in spec.variations}
+    return RealisticRun(setup_of(base, run.controller, fields, seed=run.seed, duration=spec.duration), run.seed)
+
+
 # ------------------------------------------------------------------ 2. the closed loop
 @dataclass
 class Loop:
     """The closed loop of one run, ready to fly.
 
-    ``frame`` [rad] is the azimuth of the frame the path is flown in (0: the ground frame) and
-    ``evaluate`` takes a result into that frame; ``counts`` are the faults injected.
+    ``frame`` [rad] is the azimuth of the frame the path is flown in (the wind direction of a
+    ``WIND_FRAME`` set-up, else 0) and ``evaluate`` takes a result into that frame; ``counts``
+    are the faults injected.
     """
 
     controller: Any
@@ -231,6 +253,28 @@ def _scenario_loop(d: ScenarioRun) -> Loop:
     )
 
 
+def _realistic_loop(d: RealisticRun) -> Loop:
+    setup = d.setup
+    loop = build_loop(setup)
+    return Loop(
+        controller=loop.controller,
+        q0=np.asarray(loop.q0),
+        phases=loop.phases,
+        wind=loop.wind,
+        plant=loop.plant,
+        sensor=loop.sensor,
+        estimator=loop.estimator,
+        actuator=loop.actuator,
+        tether_length=setup.tether_length,
+        duration=setup.duration,
+        dt=loop.sim_dt,
+        tau0=loop.tau0,
+        meta={"setup": setup, "seed": setup.seed, "config": repr(loop.config)},
+        frame=setup.wind_direction if setup.controller is ControllerVariant.WIND_FRAME else 0.0,
+        evaluate=evaluated,
+    )
+
+
 def _with_faults(loop: Loop, faults: FaultConfig, seed: int) -> Loop:
     """``loop`` with the faulty sensor (and the holding estimator) and the one-iteration solves of ``faults``."""
     if faults.sensor_faults:
@@ -251,6 +295,8 @@ def _with_faults(loop: Loop, faults: FaultConfig, seed: int) -> Loop:
 
 def assemble(description: RunDescription, faults: FaultConfig) -> Loop:
     """The closed loop of ``description`` with ``faults`` injected."""
+    if isinstance(description, RealisticRun):
+        return _with_faults(_realistic_loop(description), faults, description.seed)
     return _with_faults(_scenario_loop(description), faults, description.seed)
 
 
@@ -357,13 +403,32 @@ def execute_run(spec: CampaignSpec, run: PlannedRun) -> RunOutcome:
 
 
 def prepare(spec: CampaignSpec, runs: tuple[PlannedRun, ...]) -> None:
-    """Build every controller of ``runs`` (distinct by controller) and the first run's set-up, in this process.
+    """Build every controller of ``runs`` once in this process, before any worker starts.
 
-    Compiles the solver code into the compile cache before the workers start and raises
-    a :class:`~kitempfc.errors.ConfigurationError` for a set-up that cannot be built.
+    Compiles the solver code into the compile cache and raises a
+    :class:`~kitempfc.errors.ConfigurationError` for a set-up that cannot be built: the first
+    run of each controller entry; in a realistic spec every run's set-up is checked and one
+    loop is built per distinct control problem.
     """
-    seen: set[ControllerSpec] = set()
-    for run in runs:
-        if run.controller not in seen:
-            seen.add(run.controller)
-            assemble(describe(spec, run), spec.faults)
+    base = spec.realistic
+    if base is None:
+        seen: set[ControllerSpec] = set()
+        for run in runs:
+            if run.controller not in seen:
+                seen.add(run.controller)
+                assemble(describe(spec, run), spec.faults)
+        return
+    descriptions: list[RealisticRun] = []
+    for run in runs:  # every set-up first: a bad combination is refused before anything is built
+        try:
+            descriptions.append(_describe_realistic(spec, base, run))
+        except ConfigurationError as exc:
+            raise ConfigurationError(
+                f"run {run.run_id} (controller {run.controller.label!r}, {run.condition}): {exc}"
+            ) from None
+    problems: set[Any] = set()
+    for description in descriptions:
+        problem = (description.setup.controller, controller_config(description.setup))
+        if problem not in problems:
+            problems.add(problem)
+            assemble(description, spec.faults)

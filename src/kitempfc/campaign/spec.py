@@ -6,6 +6,11 @@ path (``vary.wind_speed.low``), the value and what is allowed. The
 :attr:`CampaignSpec.spec_hash` (SHA-256 of the canonical normalised spec, without the
 output directory) identifies the campaign: the seeds of its runs derive from it and
 ``--resume`` refuses a directory holding another campaign.
+
+A spec with a ``[realistic]`` table flies the realistic closed loop
+(:class:`~kitempfc.sim.realistic.RealisticSetup`, :mod:`kitempfc.campaign.realistic`) instead of
+a scenario's: its keys are the set-up's fields, ``[[controllers]]`` entries are optional and change
+fields of it (``realistic = { controller = "WIND_FRAME" }``), and ``[vary]`` sets its fields.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ from ._parse import MAX_RUNS, Options, Table, number, option_value, options, tex
 from .components import ComponentKind, component_names, has_component
 from .controllers import ControllerSpec, controller_names
 from .faults import FaultConfig
-from .metrics import ALWAYS_KEPT, DEFAULT_METRICS, METRICS
+from .metrics import ALWAYS_KEPT, DEFAULT_METRICS, METRICS, REALISTIC_KEPT
+from .realistic import check_variation, default_controller, field_names, parse_controller, parse_table, setup_of
 from .variations import Target, TargetKind, Variation, VariationKind, parse_variation
 
 __all__ = [
@@ -56,6 +62,7 @@ TOP_LEVEL_KEYS = (
     "faults",
     "output",
     "convergence",
+    "realistic",
 )
 #: Longest simulated run [s].
 MAX_DURATION = 1e5
@@ -99,7 +106,11 @@ class SetupSpec:
 
 @dataclass(frozen=True)
 class CampaignSpec:
-    """A validated campaign (see ``docs/campaigns.md`` for every key)."""
+    """A validated campaign (see ``docs/campaigns.md`` for every key).
+
+    ``realistic``: the ``[realistic]`` table as sorted ``(field, value)`` pairs (enum members by
+    name), or ``None`` for a spec flying a scenario's loop (``setup``).
+    """
 
     name: str
     controllers: tuple[ControllerSpec, ...]
@@ -115,6 +126,7 @@ class CampaignSpec:
     description: str = ""
     tol: float = DEFAULT_TOL
     dwell: float = DEFAULT_DWELL
+    realistic: Options | None = None
     source: str = field(default="", compare=False, repr=False)
 
     @property
@@ -128,6 +140,14 @@ class CampaignSpec:
 
     def normalised(self) -> dict[str, Any]:
         """The spec as plain data (defaults filled in), the form that is hashed and recorded."""
+        data = self._normalised()
+        if self.realistic is not None:  # its controllers are set-ups and it has no scenario set-up
+            del data["setup"]
+            data["controllers"] = [{"name": c.label, "realistic": dict(c.options)} for c in self.controllers]
+            data["realistic"] = dict(self.realistic)
+        return data
+
+    def _normalised(self) -> dict[str, Any]:
         return {
             "name": self.name,
             "description": self.description,
@@ -175,6 +195,8 @@ class CampaignSpec:
         """Metric names kept (the spec's, then those always kept)."""
         extra = [m for m in ALWAYS_KEPT if m not in self.metrics]
         extra += [m for m in self.faults.metric_names() if m not in self.metrics and m not in extra]
+        if self.realistic is not None:
+            extra += [m for m in REALISTIC_KEPT if m not in self.metrics and m not in extra]
         return (*self.metrics, *extra)
 
 
@@ -275,18 +297,32 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
     t = Table(data, "")
     name = text("name", t.get("name"))
     description = text("description", t.get("description", ""), empty=True)
+    realistic = parse_table(t.get("realistic"), "realistic") if t.has("realistic") else None
     raw_ctrl = t.get("controllers")
-    if not isinstance(raw_ctrl, list) or not raw_ctrl:
+    if realistic is not None and raw_ctrl is None:
+        controllers: tuple[ControllerSpec, ...] = (default_controller(),)
+    elif not isinstance(raw_ctrl, list) or not raw_ctrl:
         raise ConfigurationError(
             f"controllers must be a non-empty array of tables ([[controllers]] name = ...), got {raw_ctrl!r}"
         )
-    controllers = tuple(_controller(c, f"controllers[{i}]") for i, c in enumerate(raw_ctrl))
+    else:
+        entry = _controller if realistic is None else parse_controller
+        controllers = tuple(entry(c, f"controllers[{i}]") for i, c in enumerate(raw_ctrl))
     labels = [c.label for c in controllers]
     if len(set(labels)) != len(labels):
         raise ConfigurationError(f"controllers: each name once (it labels the results), got {labels}")
+    if realistic is not None and t.has("setup"):
+        raise ConfigurationError(
+            "setup: a spec with [realistic] flies the realistic set-up; [setup] (a scenario's loop) is not allowed "
+            "with it; allowed: the set-up's fields in [realistic]"
+        )
     setup = _setup(t.get("setup", {}))
     vt = Table(t.get("vary", {}), "vary")
-    variations = tuple(parse_variation(n, vt.get(n)) for n in sorted(vt.data))
+    fields = field_names() if realistic is not None else None
+    variations = tuple(parse_variation(n, vt.get(n), realistic=fields) for n in sorted(vt.data))
+    if realistic is not None:
+        for v in variations:
+            check_variation(v)
     targets = [str(v.target) for v in variations]
     if len(set(targets)) != len(targets):
         raise ConfigurationError(f"vary: each target once, got {targets}")
@@ -321,6 +357,8 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
         raise ConfigurationError(f"convergence.dwell must be a finite number of seconds >= 0, got {dwell!r}")
     ct.done(("tol", "dwell"))
     t.done(TOP_LEVEL_KEYS)
+    if realistic is not None:
+        _check_realistic(realistic, controllers, duration)
     spec = CampaignSpec(
         name=name,
         controllers=controllers,
@@ -336,12 +374,25 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
         description=description,
         tol=tol,
         dwell=dwell,
+        realistic=realistic,
         source=source or _text_of(data),
     )
     n = len(controllers) * points(spec)
     if n > MAX_RUNS:
         raise ConfigurationError(f"the spec plans {n} runs; at most {MAX_RUNS} are allowed")
     return spec
+
+
+def _check_realistic(base: Options, controllers: tuple[ControllerSpec, ...], duration: float | None) -> None:
+    """Refuse a realistic spec whose ``[realistic]`` table, with a controller entry's fields, is no valid set-up."""
+    if duration is not None and "duration" in dict(base):
+        raise ConfigurationError("duration and realistic.duration both give the run's length; allowed: one of them")
+    for c in controllers:
+        try:
+            setup_of(base, c, {}, seed=0, duration=duration)
+        except ConfigurationError as exc:
+            where = "realistic" if not c.options else f"realistic with controllers[{c.label}].realistic"
+            raise ConfigurationError(f"{where}: {exc}") from None
 
 
 def _text_of(data: Mapping[str, Any]) -> str:

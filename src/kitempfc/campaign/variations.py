@@ -37,7 +37,8 @@ DRAWN = frozenset({VariationKind.UNIFORM, VariationKind.NORMAL, VariationKind.CH
 
 
 class TargetKind(enum.Enum):
-    """What a varied quantity sets: the initial state, the kite or a parameter of a set-up component."""
+    """What a varied quantity sets: the initial state, the kite, a parameter of a set-up component or,
+    in a realistic spec, a field of its set-up (:mod:`kitempfc.campaign.realistic`)."""
 
     INITIAL = "initial"
     KITE = "kite"
@@ -47,6 +48,7 @@ class TargetKind(enum.Enum):
     SENSOR = "sensor"
     ESTIMATOR = "estimator"
     ACTUATOR = "actuator"
+    REALISTIC = "realistic"
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,8 @@ class Target:
         return f"{self.kind.value}.{self.parameter}"
 
 
+#: The target kinds of a spec flying a scenario's loop.
+_SCENARIO_KINDS = tuple(k for k in TargetKind if k is not TargetKind.REALISTIC)
 #: Targets of the varied quantities known by name (others give ``target = "wind.speed"`` etc.).
 DEFAULT_TARGETS: dict[str, Target] = {
     "theta0": Target(TargetKind.INITIAL, "theta"),
@@ -96,18 +100,22 @@ class Variation:
         return any(isinstance(x, str) for x in self.values)
 
 
-def _target(key: str, name: str, raw: Any) -> Target:
+def _target(key: str, name: str, raw: Any, realistic: tuple[str, ...] | None) -> Target:
+    if realistic is not None:
+        return _realistic_target(key, name, raw, realistic)
     if raw is None:
         if name not in DEFAULT_TARGETS:
             raise ConfigurationError(
                 f"{key}.target is needed for {name!r} (a name without a default target); give "
-                f"'<kind>.<field>' with kind one of {', '.join(k.value for k in TargetKind)}, or use one of "
+                f"'<kind>.<field>' with kind one of {', '.join(k.value for k in _SCENARIO_KINDS)}, or use one of "
                 f"the names {', '.join(DEFAULT_TARGETS)}"
             )
         return DEFAULT_TARGETS[name]
     given = text(f"{key}.target", raw)
     kind_text, _, fld = given.partition(".")
-    kinds = {k.value: k for k in TargetKind}
+    kinds = {k.value: k for k in _SCENARIO_KINDS}
+    if kind_text == TargetKind.REALISTIC.value:
+        raise ConfigurationError(f"{key}.target {given!r}: a realistic target needs a [realistic] table in the spec")
     if kind_text not in kinds or not fld:
         raise ConfigurationError(
             f"{key}.target must be '<kind>.<field>' with kind one of {', '.join(kinds)}, got {given!r}"
@@ -118,6 +126,25 @@ def _target(key: str, name: str, raw: Any) -> Target:
     if kind is TargetKind.KITE and fld not in ("glide_ratio", "tether_length"):
         raise ConfigurationError(f"{key}.target {given!r}: the kite's fields are glide_ratio, tether_length")
     return Target(kind, fld)
+
+
+def _realistic_target(key: str, name: str, raw: Any, fields: tuple[str, ...]) -> Target:
+    """The target of a realistic spec's quantity: ``realistic.<field>``, by default the field named ``name``."""
+    if raw is None:
+        if name not in fields:
+            raise ConfigurationError(
+                f"{key}.target is needed for {name!r} (not a field of the realistic set-up); give "
+                f"'realistic.<field>' with field one of {', '.join(fields)}, or name the quantity after a field"
+            )
+        return Target(TargetKind.REALISTIC, name)
+    given = text(f"{key}.target", raw)
+    kind_text, _, fld = given.partition(".")
+    if kind_text != TargetKind.REALISTIC.value or fld not in fields:
+        raise ConfigurationError(
+            f"{key}.target must be 'realistic.<field>' in a realistic spec, with field one of {', '.join(fields)}; "
+            f"got {given!r}"
+        )
+    return Target(TargetKind.REALISTIC, fld)
 
 
 def _values(key: str, raw: Any, *, strings: bool) -> tuple[Value, ...]:
@@ -144,7 +171,8 @@ _VARIATION_KEYS: dict[VariationKind, tuple[str, ...]] = {
 }
 
 
-def parse_variation(name: str, data: Any) -> Variation:
+def parse_variation(name: str, data: Any, *, realistic: tuple[str, ...] | None = None) -> Variation:
+    """The varied quantity ``[vary.<name>]``; ``realistic``: the set-up's field names in a realistic spec."""
     key = f"vary.{name}"
     if not name.isidentifier():
         raise ConfigurationError(f"{key}: a varied quantity's name must be an identifier (letters, digits, _)")
@@ -154,7 +182,7 @@ def parse_variation(name: str, data: Any) -> Variation:
     if kind_text not in kinds:
         raise ConfigurationError(f"{t.k('kind')} must be one of {', '.join(kinds)}, got {kind_text!r}")
     kind = kinds[kind_text]
-    target = _target(key, name, t.get("target"))
+    target = _target(key, name, t.get("target"), realistic)
     t.done(("kind", "target", *_VARIATION_KEYS[kind]))
     values: tuple[Value, ...] = ()
     low = high = mean = std = math.nan
@@ -168,7 +196,8 @@ def parse_variation(name: str, data: Any) -> Variation:
     elif kind in (VariationKind.GRID, VariationKind.LIST, VariationKind.CHOICE):
         if kind is VariationKind.GRID and any(t.has(k) for k in ("start", "stop", "num")):
             raise ConfigurationError(f"{key}: give either values or start/stop/num, not both")
-        values = _values(t.k("values"), t.get("values"), strings=kind is not VariationKind.LIST)
+        strings = kind is not VariationKind.LIST or target.kind is TargetKind.REALISTIC  # enum members by name
+        values = _values(t.k("values"), t.get("values"), strings=strings)
     elif kind is VariationKind.UNIFORM:
         low, high = number(t.k("low"), t.get("low")), number(t.k("high"), t.get("high"))
         if not low < high:
