@@ -1,4 +1,4 @@
-"""Realistic runs in a campaign (kitempfc.campaign.realistic)."""
+"""Realistic runs in a campaign (kitempfc.campaign.realistic) and the robustness sweep as a campaign."""
 
 from __future__ import annotations
 
@@ -9,16 +9,22 @@ import tomllib
 from pathlib import Path as FsPath
 from typing import Any
 
+import numpy as np
 import pytest
 
+from kitempfc.analysis.metrics import compute_metrics, distance_series
 from kitempfc.campaign import load_spec, parse_spec, plan_runs, read_results, run_campaign
 from kitempfc.campaign.execute import RealisticRun, describe
 from kitempfc.campaign.realistic import field_names, plain_value, setup_value
 from kitempfc.errors import ConfigurationError
+from kitempfc.experiments.robustness import cells, robustness_spec, run_rows
 from kitempfc.sim.realistic import (
+    U_GAMMA_MAX,
     ControllerVariant,
     PlantKind,
     RealisticSetup,
+    evaluated,
+    run_setup,
 )
 
 EXAMPLES = FsPath(__file__).resolve().parent.parent / "examples" / "campaigns"
@@ -165,7 +171,92 @@ def test_hand_written_example_spec() -> None:
     assert [s.seed for s in setups[:16]] == [s.seed for s in setups[16:]]
 
 
+def test_shipped_robustness_spec_is_the_sweep() -> None:
+    cell_list = cells(120.0)
+    spec = robustness_spec(cell_list, 20)
+    shipped = load_spec(EXAMPLES / "robustness.toml")
+    assert shipped.spec_hash == spec.spec_hash
+    setups = set(_setups_of(shipped))
+    assert setups == {c.setup.replace(seed=s) for c in cell_list for s in range(20)}
+    assert len(plan_runs(shipped)) == 20 * len({c.setup for c in cell_list})  # cells with one set-up share runs
+
+
+def test_run_rows_from_campaign_rows() -> None:
+    # base and dead time 1 s are one set-up: one run per seed serves both cells
+    chosen = [c for c in cells(6.0, ("base", "dead-time")) if c.value in ("realistic-figure8", "1 s", "0 s")]
+    spec = robustness_spec(chosen, 2)
+    planned = plan_runs(spec)
+    assert len(planned) == 4
+    metrics = dict.fromkeys((f"m_{m}" for m in spec.metric_columns), 0.5)
+    rows = [
+        {"run_id": r.run_id, "status": "ok", "error": "", "wall_time": 1.0, **metrics, "m_failures": 2.0}
+        for r in planned
+    ]
+    rows[1].update(error="StateError: the plant left the state space Q", m_crashed=1.0)
+    rows[2].update(status="failed", error="StateError: refused")
+    out = run_rows(spec, chosen, rows)
+    assert [(r["cell"], r["seed"]) for r in out] == [(i, s) for i in range(3) for s in range(2)]
+    by = {(r["cell"], r["seed"]): r for r in out}
+    for cell in (0, 2):  # the two cells of the one set-up have the same rows
+        assert {k: v for k, v in by[(cell, 0)].items() if k not in ("cell", "value", "factor")} == {
+            k: v for k, v in by[(0, 0)].items() if k not in ("cell", "value", "factor")
+        }
+    ok = next(r for r in out if r["error"] == "")
+    assert ok["failures"] == 2 and isinstance(ok["failures"], int) and ok["solve_mean_ms"] == 500.0
+    ended = [r for r in out if r["error"]]
+    assert {r["error"] for r in ended} == {rows[1]["error"], rows[2]["error"]}
+    assert all(r["crashed"] == 1 and r["converged"] == 0 and "rms_dist_t20" not in r for r in ended)
+
+
 # ------------------------------------------------------------------ flights
+def _direct(setup: RealisticSetup) -> dict[str, Any]:
+    """The per-run numbers of ``setup`` flown by run_setup and evaluated in its frame, computed here."""
+    res = evaluated(run_setup(setup))
+    m = compute_metrics(res)
+    d = distance_series(res)
+    conv = bool(np.isfinite(m.converge_time))
+    after = res.t >= m.converge_time - 1e-9
+    u = res.u[res.sampled]
+    inside = np.isfinite(u).all(axis=1) & (u[:, 0] >= -1e-9) & (np.abs(u[:, 1]) <= U_GAMMA_MAX + 1e-9)
+    return {
+        "crashed": int(m.crashed),
+        "converged": int(conv),
+        "converge_time": m.converge_time,
+        "rms_dist": m.rms_distance_after_convergence,
+        "rms_dist_m": m.rms_distance_after_convergence_m,
+        "max_dist": float(np.max(d[after])) if conv else math.nan,
+        "max_dist_m": float(np.max(d[after] * res.L[after])) if conv else math.nan,
+        "rms_dist_t20": float(np.sqrt(np.mean(d[res.t >= min(20.0, 0.5 * setup.duration)] ** 2))),
+        "bad_commands": int(np.sum(~inside)),
+        "aliasing": int(m.aliasing),
+        "stalled": int(m.stalled),
+        "failures": m.failures,
+        "fallbacks": int(sum(1 for f, s in zip(res.fallback, res.sampled, strict=True) if s and f)),
+        "wind_estimated_final": float(np.hypot(*res.wind_estimated[-1])),
+    }
+
+
+@pytest.mark.slow
+def test_robustness_cells_as_a_campaign_reproduce_run_setup(tmp_path: FsPath) -> None:
+    # a point-mass cell that converges within 6 s and a wind-frame cell (judged in the wind frame)
+    chosen = [
+        c
+        for c in cells(6.0, ("dead-time", "direction"))
+        if (c.factor, c.value) in {("dead-time", "0 s"), ("direction", "30 deg")}
+    ]
+    spec = robustness_spec(chosen, 2)
+    run_campaign(spec, tmp_path / "c", workers=1)
+    rows = run_rows(spec, chosen, read_results(tmp_path / "c").to_pylist())
+    assert [(r["cell"], r["seed"]) for r in rows] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert any(r["converged"] for r in rows)
+    for r in rows:
+        expected = _direct(chosen[r["cell"]].setup.replace(seed=r["seed"]))
+        for key, x in expected.items():
+            same = r[key] == x or (math.isnan(r[key]) and math.isnan(x))
+            assert same and type(r[key]) is type(x), (r["cell"], r["seed"], key, r[key], x)
+        assert r["error"] == "" and r["solve_mean_ms"] > 0
+
+
 @pytest.mark.slow
 def test_realistic_runs_with_faults_and_series(tmp_path: FsPath) -> None:
     data = _spec(

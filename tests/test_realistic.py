@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 import kitempfc as k
+from kitempfc.campaign import read_results
 from kitempfc.cli import main
 from kitempfc.errors import ConfigurationError
-from kitempfc.experiments.robustness import CELL_COLUMNS, cells
+from kitempfc.experiments.robustness import CELL_COLUMNS, RUN_COLUMNS, cells
 from kitempfc.sim.realistic import (
     U_GAMMA_MAX,
     ControllerVariant,
@@ -192,10 +193,8 @@ def test_robustness_cells() -> None:
 @pytest.mark.slow
 def test_robustness_quick_writes_its_table(tmp_path: object) -> None:
     out = f"{tmp_path}/rob"
-    rc = main(
-        ["robustness", "--quick", "--seeds", "1", "--duration", "6", "--factors", "base,noise", "--out", out,
-         "--no-progress"]
-    )  # fmt: skip
+    argv = ["robustness", "--quick", "--seeds", "1", "--duration", "6", "--factors", "base,noise", "--out", out]
+    rc = main([*argv, "--no-progress"])
     assert rc == 0
     with open(f"{out}/robustness.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -208,6 +207,18 @@ def test_robustness_quick_writes_its_table(tmp_path: object) -> None:
     for r in rows:
         assert r["runs"] == "2" and r["crashes"] == "0" and r["bad_commands"] == "0"
         assert math.isfinite(float(r["rms_dist_t20_rad"]))
+    assert rows[0]["rms_dist_t20_rad"] == rows[1]["rms_dist_t20_rad"]  # the same set-up, the same runs
+    with open(f"{out}/robustness_runs.csv") as fh:
+        runs = list(csv.DictReader(fh))
+    assert tuple(runs[0]) == RUN_COLUMNS and len(runs) == 6
+    assert [(r["cell"], r["seed"]) for r in runs] == [(str(i), str(s)) for i in range(3) for s in range(2)]
+    # the runs are a campaign in DIR/campaign: the base and noise 0.005 rad cells share theirs
+    table = read_results(f"{out}/campaign")
+    assert table.num_rows == 4 and set(table.column("status").to_pylist()) == {"ok"}
     md = (FsPath(out) / "robustness.md").read_text()
     assert "| factor | value |" in md and "realistic-figure8" in md
     assert main(["robustness", "--quick", "--out", out, "--factors", "base"]) == 2  # refuses to overwrite
+    assert main([*argv, "--overwrite", "--no-progress"]) == 2  # the campaign is there: --resume continues it
+    before = (FsPath(out) / "robustness_runs.csv").read_text()
+    assert main([*argv, "--resume", "--no-progress"]) == 0  # nothing left to fly: the tables again
+    assert (FsPath(out) / "robustness_runs.csv").read_text() == before

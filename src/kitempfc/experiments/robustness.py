@@ -5,22 +5,30 @@ point-mass V3, 1 s steering dead time, TI 10 %, noise 0.005 rad, 10 m/s unknown 
 each cell changes one factor: the steering dead time (also on the kinematic plant and on the
 steered kinematic kite), the wind speed (unknown, and with the filter's initial guess exact), the
 turbulence intensity, the measurement noise and the wind direction (the wind-frame MPFC, and the
-path left in the ground frame). Each cell is flown with ``--seeds`` seeds (turbulence box and sensor
-noise from the seed); per cell the table reports the converged count, the medians of the RMS and
-maximum geometric distance to the path after convergence [rad] and [m], the RMS distance after a
-fixed 20 s transient (defined for every run), crashes, commands that are not finite or outside the
-bounds, the aliasing and stalled flags, solver failures, fallback uses and the median of the mean
-solve time. Output (``ResultsDir`` policy of :mod:`kitempfc.analysis.report`): ``robustness.csv``
-(one row per cell), ``robustness_runs.csv`` (one row per run) and ``robustness.md``.
+path left in the ground frame). Each cell is flown with ``--seeds`` seeds (``RealisticSetup.seed``
+= 0, 1, ...; turbulence box and sensor noise from the seed); per cell the table reports the
+converged count, the medians of the RMS and maximum geometric distance to the path after
+convergence [rad] and [m], the RMS distance after a fixed 20 s transient (defined for every run),
+crashes, commands that are not finite or outside the bounds, the aliasing and stalled flags,
+solver failures, fallback uses and the median of the mean solve time.
+
+The sweep is a campaign (:mod:`kitempfc.campaign`): :func:`robustness_spec` is one realistic spec
+whose zipped ``list`` variations are the distinct set-ups of the cells (over the RealisticSetup
+fields that differ between them; cells with the same set-up share their runs) crossed with a
+``grid`` over ``seed``. :func:`~kitempfc.campaign.runner.run_campaign` flies it into a Parquet
+store (``--campaign``, default ``OUT/campaign``; ``--resume`` continues it, ``--scheduler`` runs
+it on a Dask cluster) and the tables are computed from its rows (:func:`run_rows`, with the
+campaign's robustness metrics, :mod:`kitempfc.campaign.metrics`). Output (``ResultsDir`` policy of
+:mod:`kitempfc.analysis.report`): ``robustness.csv`` (one row per cell), ``robustness_runs.csv``
+(one row per cell and seed) and ``robustness.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
-import multiprocessing
-import signal
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,24 +36,36 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
-from ..analysis.metrics import compute_metrics, distance_series
-from ..errors import ConfigurationError, KiteMPFCError
+from ..campaign.execute import RealisticRun, describe
+from ..campaign.metrics import TRANSIENT
+from ..campaign.plan import plan_runs
+from ..campaign.realistic import plain_value
+from ..campaign.spec import CampaignSpec, parse_spec
+from ..campaign.store import MANIFEST as CAMPAIGN_MANIFEST
+from ..campaign.tomlwrite import dumps
+from ..errors import ConfigurationError
 from ..sim.realistic import (
     CONTROLLER_DT,
-    U_GAMMA_MAX,
     ControllerVariant,
     PlantKind,
     RealisticSetup,
-    evaluated,
-    run_setup,
 )
 
-__all__ = ["CELL_COLUMNS", "TRANSIENT", "Cell", "add_arguments", "cells", "run", "run_one", "summarize"]
+__all__ = [
+    "CELL_COLUMNS",
+    "RUN_COLUMNS",
+    "TRANSIENT",
+    "Cell",
+    "add_arguments",
+    "cells",
+    "robustness_spec",
+    "robustness_spec_data",
+    "run",
+    "run_rows",
+    "summarize",
+]
 
-#: Transient [s] left out of the fixed-window distance ``rms_dist_t20``.
-TRANSIENT = 20.0
 #: Factors of the table, in order (``--factors`` selects some).
 FACTORS = (
     "base",
@@ -104,50 +124,118 @@ def cells(duration: float, factors: Sequence[str] = FACTORS) -> tuple[Cell, ...]
     return tuple(out)
 
 
-def _bad_commands(u: np.ndarray) -> int:
-    """Commands that are not finite, or with ``u_tau < 0`` or ``|u_gamma| > u_gamma_max``."""
-    finite = np.isfinite(u).all(axis=1)
-    inside = (u[:, 0] >= -1e-9) & (np.abs(u[:, 1]) <= U_GAMMA_MAX + 1e-9)
-    return int(np.sum(~(finite & inside)))
+# ------------------------------------------------------------------ the campaign
+#: Header of the shipped spec ``examples/campaigns/robustness.toml``.
+SPEC_HEADER = """The robustness sweep (kitempfc robustness, docs/robustness.md) as a campaign:
+every factor, 20 seeds, 120 s.
+Written by: kitempfc robustness --write-spec examples/campaigns/robustness.toml
+Run:        kitempfc robustness --out results/robustness --workers 2
+   or:      kitempfc campaign examples/campaigns/robustness.toml --out results/robustness/campaign --workers 2
+            and then kitempfc robustness --out results/robustness --resume (the tables from its rows)"""
 
 
-def run_one(task: tuple[int, Cell, int]) -> dict[str, Any]:
-    """Fly one cell with one seed; a row of the per-run table (a run that leaves Q is a crash)."""
-    index, cell, seed = task
-    setup = cell.setup.replace(seed=seed)
-    row: dict[str, Any] = {"cell": index, "factor": cell.factor, "value": cell.value, "seed": seed}
-    t0 = time.perf_counter()
-    try:
-        res = evaluated(run_setup(setup, name=f"{cell.factor}-{cell.value}-{seed}"))
-    except KiteMPFCError as exc:  # the plant left Q (StateError) or a refused state: the run ended
-        row.update(crashed=1, converged=0, error=type(exc).__name__, wall=time.perf_counter() - t0)
-        return row
-    m = compute_metrics(res)
-    d = distance_series(res)
-    late = res.t >= min(TRANSIENT, 0.5 * setup.duration)
-    sampled = res.sampled
-    conv_mask = np.isfinite(m.converge_time)
-    d_conv = d[res.t >= m.converge_time - 1e-9] if conv_mask else np.empty(0)
-    row.update(
-        crashed=int(m.crashed),
-        converged=int(bool(conv_mask)),
-        converge_time=m.converge_time,
-        rms_dist=m.rms_distance_after_convergence,
-        rms_dist_m=m.rms_distance_after_convergence_m,
-        max_dist=float(np.max(d_conv)) if d_conv.size else math.nan,
-        max_dist_m=float(np.max(d_conv * res.L[res.t >= m.converge_time - 1e-9])) if d_conv.size else math.nan,
-        rms_dist_t20=float(np.sqrt(np.mean(d[late] ** 2))),
-        bad_commands=_bad_commands(res.u[sampled]),
-        aliasing=int(m.aliasing),
-        stalled=int(m.stalled),
-        failures=m.failures,
-        fallbacks=int(sum(1 for f, s in zip(res.fallback, sampled, strict=True) if s and f)),
-        solve_mean_ms=1e3 * m.solve_mean,
-        wind_estimated_final=float(np.hypot(*res.wind_estimated[-1])),
-        error="",
-        wall=time.perf_counter() - t0,
-    )
-    return row
+def _distinct(cell_list: Sequence[Cell]) -> list[RealisticSetup]:
+    """The distinct set-ups of ``cell_list``, in the order of their first cell."""
+    return list(dict.fromkeys(c.setup for c in cell_list))
+
+
+def robustness_spec_data(cell_list: Sequence[Cell], seeds: int) -> dict[str, Any]:
+    """The sweep as campaign-spec data: one zipped case per distinct set-up, crossed with the seeds ``0..seeds-1``.
+
+    The fields equal in every set-up and not at their default go into ``[realistic]`` (the run
+    length as ``duration``), those that differ into ``list`` variations named after them.
+    """
+    if not cell_list:
+        raise ConfigurationError("the sweep needs at least one cell")
+    setups = _distinct(cell_list)
+    durations = {s.duration for s in setups}
+    if len(durations) != 1:
+        raise ConfigurationError(f"the cells of one sweep must have one duration, got {sorted(durations)}")
+    default = RealisticSetup()
+    base: dict[str, Any] = {}
+    vary: dict[str, Any] = {}
+    for f in dataclasses.fields(RealisticSetup):
+        if f.name in ("seed", "duration") or not f.init:
+            continue
+        values = [plain_value(f.name, f.name, getattr(s, f.name)) for s in setups]
+        if len(set(values)) > 1:
+            vary[f.name] = {"kind": "list", "values": values}
+        elif getattr(setups[0], f.name) != getattr(default, f.name):
+            base[f.name] = values[0]
+    vary["seed"] = {"kind": "grid", "values": list(range(seeds))}
+    factors = ", ".join(dict.fromkeys(c.factor for c in cell_list))
+    return {
+        "name": "robustness",
+        "description": (
+            f"the realistic loop, one factor at a time ({factors}): {len(cell_list)} cells, "
+            f"{len(setups)} distinct set-ups, seeds 0..{seeds - 1}"
+        ),
+        "duration": float(durations.pop()),
+        "output": "results/robustness/campaign",
+        "realistic": base,
+        "vary": vary,
+    }
+
+
+def robustness_spec(cell_list: Sequence[Cell], seeds: int) -> CampaignSpec:
+    """The sweep of ``cell_list`` with ``seeds`` seeds per cell as a realistic campaign spec."""
+    data = robustness_spec_data(cell_list, seeds)
+    return parse_spec(data, source=dumps(data, header=SPEC_HEADER))
+
+
+#: Columns of the per-run table after ``cell, factor, value, seed``: (column, campaign metric).
+_RUN_METRICS = (
+    ("crashed", "crashed"),
+    ("converged", "converged"),
+    ("converge_time", "converge_time"),
+    ("rms_dist", "rms_distance_after_convergence"),
+    ("rms_dist_m", "rms_distance_after_convergence_m"),
+    ("max_dist", "max_distance_after_convergence"),
+    ("max_dist_m", "max_distance_after_convergence_m"),
+    ("rms_dist_t20", "rms_distance_t20"),
+    ("bad_commands", "bad_commands"),
+    ("aliasing", "aliasing"),
+    ("stalled", "stalled"),
+    ("failures", "failures"),
+    ("fallbacks", "fallback_steps"),
+    ("solve_mean_ms", "solve_mean"),
+    ("wind_estimated_final", "wind_estimated_final"),
+)
+_COUNTS = frozenset({"crashed", "converged", "bad_commands", "aliasing", "stalled", "failures", "fallbacks"})
+#: Columns of the per-run table ``robustness_runs.csv``.
+RUN_COLUMNS = ("cell", "factor", "value", "seed", *(c for c, _ in _RUN_METRICS), "error", "wall")
+
+
+def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The per-run table from the campaign's results ``rows`` (dicts of the store's columns), sorted by cell and seed.
+
+    A run is matched to every cell whose set-up it flew. A run that ended early (the plant left Q,
+    or the loop refused a state and the run was recorded as failed) is a crash: ``crashed = 1``,
+    ``converged = 0`` and its error; the other columns are empty.
+    """
+    planned = plan_runs(spec)
+    of_setup: dict[RealisticSetup, list[int]] = {}
+    for i, c in enumerate(cell_list):
+        of_setup.setdefault(c.setup, []).append(i)
+    out: list[dict[str, Any]] = []
+    for r in rows:
+        description = describe(spec, planned[int(r["run_id"])])
+        if not isinstance(description, RealisticRun):
+            raise ConfigurationError(f"the campaign of {spec.name!r} is not a realistic one")
+        setup = description.setup
+        for i in of_setup.get(setup.replace(seed=0), []):
+            row: dict[str, Any] = {"cell": i, "factor": cell_list[i].factor, "value": cell_list[i].value}
+            row["seed"] = setup.seed
+            if r["status"] == "failed" or r["error"]:
+                row.update(crashed=1, converged=0, error=r["error"], wall=r["wall_time"])
+            else:
+                for column, metric in _RUN_METRICS:
+                    x = float(r[f"m_{metric}"])
+                    row[column] = int(x) if column in _COUNTS else 1e3 * x if column == "solve_mean_ms" else x
+                row.update(error="", wall=r["wall_time"])
+            out.append(row)
+    out.sort(key=lambda x: (x["cell"], x["seed"]))
+    return out
 
 
 #: Columns of the per-cell table.
@@ -223,11 +311,8 @@ def write_tables(out: FsPath, cell_rows: list[dict[str, Any]], runs: list[dict[s
         w = csv.DictWriter(fh, fieldnames=CELL_COLUMNS)
         w.writeheader()
         w.writerows(cell_rows)
-    keys: list[str] = []
-    for r in runs:
-        keys += [k for k in r if k not in keys]
     with open(out / "robustness_runs.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys, restval="")
+        w = csv.DictWriter(fh, fieldnames=RUN_COLUMNS, restval="")
         w.writeheader()
         w.writerows(runs)
     lines = [header, "", "| " + " | ".join(CELL_COLUMNS) + " |", "|" + "---|" * len(CELL_COLUMNS)]
@@ -237,8 +322,11 @@ def write_tables(out: FsPath, cell_rows: list[dict[str, Any]], runs: list[dict[s
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
-    from ..cli import OVERWRITE_HELP, duration_arg, int_arg
+    from .._cli_args import OVERWRITE_HELP, duration_arg, int_arg
 
+    parser.set_defaults(
+        interrupt_note="the completed runs are stored in the campaign directory; run again with --resume for the others"
+    )
     parser.add_argument("--out", default="results/robustness", metavar="DIR", help="output directory")
     parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     parser.add_argument("--seeds", type=int_arg(1, 1000), default=20, help="seeds per cell (default 20)")
@@ -250,12 +338,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"comma-separated factors to vary (default all: {','.join(FACTORS)})",
     )
     parser.add_argument("--quick", action="store_true", help="2 seeds, 20 s runs (a smoke run)")
+    parser.add_argument(
+        "--campaign", default=None, metavar="CDIR", help="the campaign's Parquet store (default: DIR/campaign)"
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the campaign in CDIR (same options) and write the tables again"
+    )
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster at ADDRESS (tcp://HOST:PORT)"
+    )
+    parser.add_argument(
+        "--write-spec", default=None, metavar="FILE", help="write the sweep's campaign spec as TOML to FILE and stop"
+    )
     parser.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the sweep with the parsed ``args``; returns the exit status."""
+    """Run the sweep with the parsed ``args`` as a campaign; returns the exit status."""
+    from .._termination import check as check_termination
     from ..analysis.report import ResultsDir
+    from ..campaign.runner import run_campaign
+    from ..campaign.store import read_results
 
     seeds = 2 if args.quick else int(args.seeds)
     duration = min(float(args.duration), 20.0) if args.quick else float(args.duration)
@@ -263,29 +366,37 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--duration must be at least {2 * CONTROLLER_DT:g} s, got {duration:g}")
     factors = [f.strip() for f in str(args.factors).split(",") if f.strip()]
     cell_list = cells(duration, factors)
-    target = ResultsDir(args.out, overwrite=bool(args.overwrite), command="robustness")
-    tasks = [(i, c, s) for i, c in enumerate(cell_list) for s in range(seeds)]
+    spec = robustness_spec(cell_list, seeds)
+    if args.write_spec:
+        FsPath(args.write_spec).write_text(spec.source, encoding="utf-8")
+        print(f"wrote {args.write_spec} (spec hash {spec.spec_hash[:12]})")
+        return 0
+    target = ResultsDir(args.out, overwrite=bool(args.overwrite or args.resume), command="robustness")
+    store = FsPath(args.campaign) if args.campaign else FsPath(args.out) / "campaign"
+    if not args.resume and (store / CAMPAIGN_MANIFEST).exists():
+        raise ConfigurationError(
+            f"--campaign {str(store)!r} already holds a campaign (an earlier sweep); allowed: --resume to continue "
+            "it with the same options, or another --campaign"
+        )
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    bar = tqdm(total=len(tasks), desc="robustness runs", disable=bool(args.no_progress), delay=2.0)
-    if args.workers > 1:
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(args.workers, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN)) as pool:
-            for r in pool.imap_unordered(run_one, tasks):
-                rows.append(r)
-                bar.update()
-    else:
-        for tk in tasks:
-            rows.append(run_one(tk))
-            bar.update()
-    bar.close()
-    rows.sort(key=lambda r: (r["cell"], r["seed"]))
+    res = run_campaign(
+        spec,
+        store,
+        workers=int(args.workers),
+        scheduler=args.scheduler,
+        resume=bool(args.resume),
+        progress=not args.no_progress,
+        on_outcome=lambda _outcome: check_termination(),  # SIGTERM ends the sweep after the current run
+    )
+    rows = run_rows(spec, cell_list, read_results(store).to_pylist())
     summary = summarize(cell_list, rows)
     wall = time.perf_counter() - t0
     header = (
         f"# Robustness sweep\n\n`kitempfc robustness --seeds {seeds} --duration {duration:g} "
-        f"--workers {args.workers}`: {len(tasks)} runs in {wall:.0f} s. Distances [rad] and [m] are medians "
-        f"over the seeds; counts are sums."
+        f"--workers {args.workers}`: {len(rows)} runs of {len(cell_list)} cells, flown as {res.planned} campaign runs "
+        f"(cells with the same set-up share them; {res.executed} flown now) in {wall:.0f} s; the campaign "
+        f"(spec hash {spec.spec_hash[:12]}) is in `{store}`. Distances [rad] and [m] are medians over the seeds; "
+        f"counts are sums."
     )
     with target.staging() as tmp:
         write_tables(tmp, summary, rows, header)
