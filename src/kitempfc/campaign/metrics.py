@@ -12,12 +12,17 @@ came from the fallback chain), ``nonfinite_commands`` and ``out_of_bound_command
 u_gamma_max``; must be 0).
 
 The robustness metrics (those of ``kitempfc robustness``, :data:`ROBUSTNESS_METRICS`, kept in every
-realistic run): ``converged`` (1 when the first phase converged by the rule), the maximum geometric
+realistic run): ``converged`` (1 when the first phase converged by the rule and stayed converged for
+at least the second half of the run: the post-convergence window is at least half the phase), the
+maximum geometric
 distance to the path after convergence ``max_distance_after_convergence`` [rad] and ``_m`` [m],
 ``rms_distance_t20`` (the RMS geometric distance over ``t >= min(20 s, duration / 2)`` [rad],
 defined for every run that stays in Q), ``bad_commands`` (controller samples whose command is not
-finite or has ``u_tau < 0`` or ``|u_gamma| > u_gamma_max``) and ``wind_estimated_final`` (the
-speed [m/s] of the wind the controller is told at the end).
+finite or has ``u_tau < 0`` or ``|u_gamma| > u_gamma_max``), ``wind_estimated_final`` (the
+speed [m/s] of the wind the controller is told at the end) and the smoothness of the steering
+command ``u_1`` at the controller samples: ``command_sign_changes_per_s`` (changes of its sign per
+second), ``command_variation_per_s`` (its total variation per second, in its unit per second) and
+``command_at_bound_share`` (the share of samples at ``|u_1| >= (1 - 1e-6) u_max``).
 """
 
 from __future__ import annotations
@@ -103,6 +108,9 @@ ROBUSTNESS_METRICS = (
     "rms_distance_t20",
     "bad_commands",
     "wind_estimated_final",
+    "command_sign_changes_per_s",
+    "command_variation_per_s",
+    "command_at_bound_share",
 )
 #: Every metric name.
 METRICS: tuple[str, ...] = _RUN_METRICS + _OWN + FAULT_METRICS + ROBUSTNESS_METRICS
@@ -126,7 +134,11 @@ REALISTIC_KEPT = (
     "stalled",
     "failures",
     "solve_mean",
+    "solve_p99",
     "wind_estimated_final",
+    "command_sign_changes_per_s",
+    "command_variation_per_s",
+    "command_at_bound_share",
 )
 #: Transient [s] left out of ``rms_distance_t20`` (half the run when that is shorter).
 TRANSIENT = 20.0
@@ -192,9 +204,17 @@ def robustness_metrics(
     """
     d = distance_series(result)
     late = result.t >= min(TRANSIENT, 0.5 * duration)
-    converged = bool(np.isfinite(metrics.converge_time))
-    after = result.t >= metrics.converge_time - 1e-9 if converged else np.zeros(result.t.size, dtype=bool)
+    reached = bool(np.isfinite(metrics.converge_time))
+    after = result.t >= metrics.converge_time - 1e-9 if reached else np.zeros(result.t.size, dtype=bool)
     d_conv = d[after]
+    # converged: by the rule, and for at least the second half of the first phase
+    first = result.phases[0].duration if result.phases else duration
+    converged = reached and metrics.converge_time <= result.t[0] + 0.5 * min(first, duration) + 1e-9
+    rows = result.sampled if result.sampled.size == result.t.size and result.sampled.any() else slice(None)
+    u1 = result.u[rows, 1]
+    u1 = u1[np.isfinite(u1)]
+    span = max(duration, 1e-9)
+    at_bound = float(np.mean(np.abs(u1) >= (1.0 - 1e-6) * u_gamma_max)) if u1.size else math.nan
     return {
         "converged": float(converged),
         "max_distance_after_convergence": float(np.max(d_conv)) if d_conv.size else math.nan,
@@ -202,6 +222,9 @@ def robustness_metrics(
         "rms_distance_t20": float(np.sqrt(np.mean(d[late] ** 2))),
         "bad_commands": float(bad_commands(result.u[result.sampled], u_gamma_max)),
         "wind_estimated_final": float(np.hypot(*result.wind_estimated[-1])),
+        "command_sign_changes_per_s": float(np.sum(np.diff(np.sign(u1)) != 0)) / span,
+        "command_variation_per_s": float(np.sum(np.abs(np.diff(u1)))) / span,
+        "command_at_bound_share": at_bound,
     }
 
 

@@ -147,12 +147,15 @@ def _realistic_target(key: str, name: str, raw: Any, fields: tuple[str, ...]) ->
     return Target(TargetKind.REALISTIC, fld)
 
 
-def _values(key: str, raw: Any, *, strings: bool) -> tuple[Value, ...]:
+def _values(key: str, raw: Any, *, strings: bool, infinite: bool = False) -> tuple[Value, ...]:
+    """The values of a list; ``strings``: names allowed too; ``infinite``: ``inf`` allowed (set-up fields)."""
     if not isinstance(raw, list) or not raw:
         raise ConfigurationError(f"{key} must be a non-empty list, got {raw!r}")
     out: list[Value] = []
     for i, x in enumerate(raw):
         if strings and isinstance(x, str):
+            out.append(x)
+        elif infinite and isinstance(x, float) and math.isinf(x):
             out.append(x)
         else:
             out.append(number(f"{key}[{i}]", x, rule="a finite number" + (" or a string" if strings else "")))
@@ -197,7 +200,8 @@ def parse_variation(name: str, data: Any, *, realistic: tuple[str, ...] | None =
         if kind is VariationKind.GRID and any(t.has(k) for k in ("start", "stop", "num")):
             raise ConfigurationError(f"{key}: give either values or start/stop/num, not both")
         strings = kind is not VariationKind.LIST or target.kind is TargetKind.REALISTIC  # enum members by name
-        values = _values(t.k("values"), t.get("values"), strings=strings)
+        realistic_target = target.kind is TargetKind.REALISTIC  # the set-up field checks its own values
+        values = _values(t.k("values"), t.get("values"), strings=strings, infinite=realistic_target)
     elif kind is VariationKind.UNIFORM:
         low, high = number(t.k("low"), t.get("low")), number(t.k("high"), t.get("high"))
         if not low < high:

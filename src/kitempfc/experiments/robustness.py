@@ -47,6 +47,7 @@ from ..campaign.tomlwrite import dumps
 from ..errors import ConfigurationError
 from ..sim.realistic import (
     CONTROLLER_DT,
+    HEADING_RATE_SETUP,
     ControllerVariant,
     PlantKind,
     RealisticSetup,
@@ -69,7 +70,11 @@ __all__ = [
 #: Factors of the table, in order (``--factors`` selects some).
 FACTORS = (
     "base",
+    "rate-limit",
     "dead-time",
+    "dead-time-error",
+    "turn-gain-error",
+    "glide-ratio-error",
     "kinematic-delay",
     "wind",
     "wind-known",
@@ -79,6 +84,8 @@ FACTORS = (
     "direction-ground",
     "steered",
 )
+#: The controllers of the table: the actuator-aware default and the u_gamma MPFC (``--controllers``).
+CONTROLLERS = ("dynamic", "heading-rate")
 
 
 @dataclass(frozen=True)
@@ -90,37 +97,63 @@ class Cell:
     setup: RealisticSetup
 
 
-def cells(duration: float, factors: Sequence[str] = FACTORS) -> tuple[Cell, ...]:
-    """The cells of the table for runs of ``duration`` [s], for the chosen ``factors``."""
+def _factor_cells(f: str, base: RealisticSetup, dynamic: bool) -> list[Cell]:
+    """The cells of factor ``f`` around ``base`` (the set-up of one controller)."""
+    if f == "base":
+        return [Cell(f, "realistic-figure8", base)]
+    if f == "rate-limit":  # the other actuator: the V3's rate limit for the u_gamma MPFC, none for the other
+        rate = math.inf if dynamic else 0.26
+        return [Cell(f, f"{rate:g} /s", base.replace(steering_rate_limit=rate))]
+    if f == "dead-time":
+        return [Cell(f, f"{d:g} s", base.replace(dead_time=d)) for d in (0.0, 0.3, 0.5, 1.0)]
+    if f in ("dead-time-error", "turn-gain-error", "glide-ratio-error"):
+        name = f.replace("-", "_")
+        return [Cell(f, f"{e:+.0%}", base.replace(**{name: e})) for e in (-0.2, 0.2)]
+    if f == "steered":  # the kinematic kite through the turn-rate law and the steering actuator
+        st = base.replace(plant=PlantKind.STEERED_KINEMATIC)
+        return [Cell(f, f"{d:g} s", st.replace(dead_time=d)) for d in (0.0, 1.0)]
+    if f == "kinematic-delay":  # the u_gamma MPFC on its own model class
+        if dynamic:
+            return []
+        kin = base.replace(plant=PlantKind.KINEMATIC)
+        return [Cell(f, f"{d:g} s", kin.replace(dead_time=d)) for d in (0.0, 0.1, 0.3, 0.5, 1.0)]
+    if f == "wind":
+        winds = (6.0, 7.0, 8.0, 10.0, 13.0) if dynamic else (7.0, 10.0, 13.0)
+        return [Cell(f, f"{w:g} m/s", base.replace(wind_speed=w)) for w in winds]
+    if f == "wind-known":
+        return [Cell(f, f"{w:g} m/s", base.replace(wind_speed=w, wind_guess_error=0.0)) for w in (7.0, 10.0, 13.0)]
+    if f == "turbulence":
+        return [Cell(f, f"{ti:.0%}", base.replace(turbulence_intensity=ti)) for ti in (0.05, 0.10, 0.20)]
+    if f == "noise":
+        return [Cell(f, f"{s:g} rad", base.replace(noise_sigma=s)) for s in (0.005, 0.02)]
+    if f == "direction":  # the u_gamma MPFC in the wind frame
+        if dynamic:
+            return []
+        wf = base.replace(controller=ControllerVariant.WIND_FRAME)
+        return [Cell(f, f"{d:g} deg", wf.replace(wind_direction=math.radians(d))) for d in (0.0, 30.0, 60.0)]
+    # the path in the ground frame
+    return [Cell(f, f"{d:g} deg", base.replace(wind_direction=math.radians(d))) for d in (30.0, 60.0)]
+
+
+def cells(
+    duration: float, factors: Sequence[str] = FACTORS, controllers: Sequence[str] = CONTROLLERS
+) -> tuple[Cell, ...]:
+    """The cells of the table for runs of ``duration`` [s], for the chosen ``factors`` and ``controllers``.
+
+    ``dynamic``: around the realistic default (:class:`RealisticSetup`, the actuator-aware MPFC);
+    ``heading-rate``: around :data:`~kitempfc.sim.realistic.HEADING_RATE_SETUP` (the u_gamma MPFC).
+    """
     unknown = [f for f in factors if f not in FACTORS]
     if unknown or not factors:
         raise ConfigurationError(f"unknown factor(s) {unknown}; allowed: {', '.join(FACTORS)}")
-    base = RealisticSetup(duration=duration)
-    kin = base.replace(plant=PlantKind.KINEMATIC)
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        raise ConfigurationError(f"unknown controller(s) {bad}; allowed: {', '.join(CONTROLLERS)}")
     out: list[Cell] = []
     for f in factors:
-        if f == "base":
-            out.append(Cell(f, "realistic-figure8", base))
-        elif f == "dead-time":
-            out += [Cell(f, f"{d:g} s", base.replace(dead_time=d)) for d in (0.0, 0.3, 0.5, 1.0)]
-        elif f == "steered":  # the kinematic kite through the turn-rate law and the steering actuator
-            st = base.replace(plant=PlantKind.STEERED_KINEMATIC)
-            out += [Cell(f, f"{d:g} s", st.replace(dead_time=d)) for d in (0.0, 1.0)]
-        elif f == "kinematic-delay":
-            out += [Cell(f, f"{d:g} s", kin.replace(dead_time=d)) for d in (0.0, 0.1, 0.3, 0.5, 1.0)]
-        elif f == "wind":
-            out += [Cell(f, f"{w:g} m/s", base.replace(wind_speed=w)) for w in (7.0, 10.0, 13.0)]
-        elif f == "wind-known":
-            out += [Cell(f, f"{w:g} m/s", base.replace(wind_speed=w, wind_guess_error=0.0)) for w in (7.0, 10.0, 13.0)]
-        elif f == "turbulence":
-            out += [Cell(f, f"{ti:.0%}", base.replace(turbulence_intensity=ti)) for ti in (0.05, 0.10, 0.20)]
-        elif f == "noise":
-            out += [Cell(f, f"{s:g} rad", base.replace(noise_sigma=s)) for s in (0.005, 0.02)]
-        elif f == "direction":  # the wind-frame MPFC
-            wf = base.replace(controller=ControllerVariant.WIND_FRAME)
-            out += [Cell(f, f"{d:g} deg", wf.replace(wind_direction=math.radians(d))) for d in (0.0, 30.0, 60.0)]
-        else:  # the path in the ground frame
-            out += [Cell(f, f"{d:g} deg", base.replace(wind_direction=math.radians(d))) for d in (30.0, 60.0)]
+        for c in controllers:
+            base = (RealisticSetup() if c == "dynamic" else HEADING_RATE_SETUP).replace(duration=duration)
+            out += _factor_cells(f, base, c == "dynamic")
     return tuple(out)
 
 
@@ -199,7 +232,11 @@ _RUN_METRICS = (
     ("failures", "failures"),
     ("fallbacks", "fallback_steps"),
     ("solve_mean_ms", "solve_mean"),
+    ("solve_p99_ms", "solve_p99"),
     ("wind_estimated_final", "wind_estimated_final"),
+    ("sign_changes_per_s", "command_sign_changes_per_s"),
+    ("variation_per_s", "command_variation_per_s"),
+    ("at_bound_share", "command_at_bound_share"),
 )
 _COUNTS = frozenset({"crashed", "converged", "bad_commands", "aliasing", "stalled", "failures", "fallbacks"})
 #: Columns of the per-run table ``robustness_runs.csv``.
@@ -231,7 +268,7 @@ def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[
             else:
                 for column, metric in _RUN_METRICS:
                     x = float(r[f"m_{metric}"])
-                    row[column] = int(x) if column in _COUNTS else 1e3 * x if column == "solve_mean_ms" else x
+                    row[column] = int(x) if column in _COUNTS else 1e3 * x if column.startswith("solve_") else x
                 row.update(error="", wall=r["wall_time"])
             out.append(row)
     out.sort(key=lambda x: (x["cell"], x["seed"]))
@@ -251,6 +288,7 @@ CELL_COLUMNS = (
     "max_dist_rad",
     "max_dist_m",
     "rms_dist_t20_rad",
+    "rms_dist_t20_p90_rad",
     "crashes",
     "bad_commands",
     "aliasing",
@@ -258,13 +296,16 @@ CELL_COLUMNS = (
     "failures",
     "fallbacks",
     "solve_mean_ms",
+    "solve_p99_ms",
+    "sign_changes_per_s",
+    "at_bound_share",
 )
 
 
-def _median(rows: list[dict[str, Any]], key: str) -> float:
+def _median(rows: list[dict[str, Any]], key: str, q: float = 50.0) -> float:
     vals = np.array([r.get(key, math.nan) for r in rows], dtype=float)
     vals = vals[np.isfinite(vals)]
-    return float(np.median(vals)) if vals.size else math.nan
+    return float(np.percentile(vals, q)) if vals.size else math.nan
 
 
 def summarize(cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -285,6 +326,7 @@ def summarize(cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list
                 "max_dist_rad": _median(mine, "max_dist"),
                 "max_dist_m": _median(mine, "max_dist_m"),
                 "rms_dist_t20_rad": _median(mine, "rms_dist_t20"),
+                "rms_dist_t20_p90_rad": _median(mine, "rms_dist_t20", 90.0),
                 "crashes": sum(int(r.get("crashed", 0)) for r in mine),
                 "bad_commands": sum(int(r.get("bad_commands", 0)) for r in mine),
                 "aliasing": sum(int(r.get("aliasing", 0)) for r in mine),
@@ -292,6 +334,9 @@ def summarize(cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list
                 "failures": sum(int(r.get("failures", 0)) for r in mine),
                 "fallbacks": sum(int(r.get("fallbacks", 0)) for r in mine),
                 "solve_mean_ms": _median(mine, "solve_mean_ms"),
+                "solve_p99_ms": _median(mine, "solve_p99_ms"),
+                "sign_changes_per_s": _median(mine, "sign_changes_per_s"),
+                "at_bound_share": _median(mine, "at_bound_share"),
             }
         )
     return out
@@ -337,6 +382,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(FACTORS),
         help=f"comma-separated factors to vary (default all: {','.join(FACTORS)})",
     )
+    parser.add_argument(
+        "--controllers",
+        default=",".join(CONTROLLERS),
+        help=f"comma-separated controllers (default both: {','.join(CONTROLLERS)})",
+    )
     parser.add_argument("--quick", action="store_true", help="2 seeds, 20 s runs (a smoke run)")
     parser.add_argument(
         "--campaign", default=None, metavar="CDIR", help="the campaign's Parquet store (default: DIR/campaign)"
@@ -365,7 +415,8 @@ def run(args: argparse.Namespace) -> int:
     if duration < 2 * CONTROLLER_DT:
         raise ConfigurationError(f"--duration must be at least {2 * CONTROLLER_DT:g} s, got {duration:g}")
     factors = [f.strip() for f in str(args.factors).split(",") if f.strip()]
-    cell_list = cells(duration, factors)
+    controllers = [c.strip() for c in str(args.controllers).split(",") if c.strip()]
+    cell_list = cells(duration, factors, controllers)
     spec = robustness_spec(cell_list, seeds)
     if args.write_spec:
         FsPath(args.write_spec).write_text(spec.source, encoding="utf-8")
@@ -392,8 +443,9 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize(cell_list, rows)
     wall = time.perf_counter() - t0
     header = (
-        f"# Robustness sweep\n\n`kitempfc robustness --seeds {seeds} --duration {duration:g} "
-        f"--workers {args.workers}`: {len(rows)} runs of {len(cell_list)} cells, flown as {res.planned} campaign runs "
+        f"# Robustness sweep\n\n`kitempfc robustness --seeds {seeds} --duration {duration:g} --workers {args.workers} "
+        f"--factors {','.join(factors)} --controllers {','.join(controllers)}`: "
+        f"{len(rows)} runs of {len(cell_list)} cells, flown as {res.planned} campaign runs "
         f"(cells with the same set-up share them; {res.executed} flown now) in {wall:.0f} s; the campaign "
         f"(spec hash {spec.spec_hash[:12]}) is in `{store}`. Distances [rad] and [m] are medians over the seeds; "
         f"counts are sums."

@@ -88,7 +88,9 @@ class DynamicSteeringModel(PredictionModel):
     gravity_gain : float
         :math:`c_2` [-], finite: the gravity term of the air-relative turn. Default 0.25.
     time_constant : float
-        :math:`T_\delta` [s], > 0: lag of the actual behind the set steering. Default 0.1 s.
+        :math:`T_\delta` [s], > 0: lag of the actual behind the set steering. Default 0.2 s: the V3's
+        rate-limited actuator (0.26 /s, no lag) behind set steerings that change by at most the rate
+        bound per sample, as seen by the closed loop (``docs/robustness.md``).
     delta_max : float
         Bound on ``|delta_set|`` [-], ``0 < delta_max <= 1``. Default 0.35.
     rate_max : float
@@ -119,7 +121,7 @@ class DynamicSteeringModel(PredictionModel):
     turn_gain: float = 0.179
     turn_offset: float = 0.0049
     gravity_gain: float = 0.25
-    time_constant: float = 0.1
+    time_constant: float = 0.2
     delta_max: float = 0.35
     rate_max: float = 0.26
     speed_length: float = 24.0

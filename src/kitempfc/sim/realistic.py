@@ -213,6 +213,14 @@ class RealisticSetup:
         Which way the figure of eight is flown. Default ``Loops.DOWN``, as the V3 flies.
     path_elevation : float
         Mean elevation ``h`` [rad] of the reel-out lemniscate, ``0.3 <= h <= 1.0``. Default 0.60.
+    dead_time_error, turn_gain_error, glide_ratio_error : float
+        Relative errors [-] of what the controller (and its filter) is told: the dead time
+        ``(1 + error) d``, the turn gain ``(1 + error) c_1`` (of the dynamic steering model, or of the
+        steering map that turns u_gamma into steering) and the glide ratio ``(1 + error) E``; each in
+        ``[-0.5, 0.5]``. Default 0: the controller's model as identified.
+    speed_noise_sigma : float
+        Standard deviation [m/s] of the noise on the measured kite speed (the GPS the dynamic steering
+        controller's filter reads), ``0 <= sigma <= 5``. Default 0.5.
     path_size : float
         Size ``a`` [rad] of the lemniscates (``b = 4 a`` wide), ``0.03 <= a <= 0.2``. Default 0.10: with
         the V3's actuator the down-loops of ``a = 0.08`` need the whole steering range at the sides
@@ -240,6 +248,10 @@ class RealisticSetup:
     loops: Loops = Loops.DOWN
     path_elevation: float = 0.60
     path_size: float = 0.10
+    speed_noise_sigma: float = 0.5
+    dead_time_error: float = 0.0
+    turn_gain_error: float = 0.0
+    glide_ratio_error: float = 0.0
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -270,6 +282,9 @@ class RealisticSetup:
         put(self, "reel_in_elevation", bounded("reel_in_elevation", self.reel_in_elevation, 0.4, 1.0, "rad"))
         put(self, "path_elevation", bounded("path_elevation", self.path_elevation, 0.3, 1.0, "rad"))
         put(self, "path_size", bounded("path_size", self.path_size, 0.03, 0.2, "rad"))
+        put(self, "speed_noise_sigma", bounded("speed_noise_sigma", self.speed_noise_sigma, 0.0, 5.0, "m/s"))
+        for name in ("dead_time_error", "turn_gain_error", "glide_ratio_error"):
+            put(self, name, bounded(name, getattr(self, name), -0.5, 0.5, ""))
         put(self, "duration", v.positive("duration", self.duration, unit="s"))
         put(self, "seed", v.seed("seed", self.seed))
         try:
@@ -300,8 +315,10 @@ class RealisticSetup:
 
     @property
     def compensated_delay(self) -> float:
-        """The dead time [s] compensated by controller and filter: :attr:`dead_time` to the nearest sample, ties up."""
-        return round(math.floor(self.dead_time / CONTROLLER_DT + 0.5 + 1e-9) * CONTROLLER_DT, 12)
+        """The dead time [s] compensated by controller and filter: the dead time they are told,
+        ``(1 + dead_time_error) dead_time``, to the nearest sample, ties up."""
+        told = (1.0 + self.dead_time_error) * self.dead_time
+        return round(math.floor(told / CONTROLLER_DT + 0.5 + 1e-9) * CONTROLLER_DT, 12)
 
 
 # ------------------------------------------------------------------------------------------------ pieces
@@ -377,6 +394,7 @@ def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
     """The dynamic steering model of the V3 point mass with the set-up's actuator range and rate, a soft
     speed floor of :data:`SPEED_FLOOR` and a cost on the rate of the set steering (smooth commands)."""
     return DynamicSteeringModel(
+        turn_gain=(1.0 + setup.turn_gain_error) * DynamicSteeringModel().turn_gain,
         delta_max=STEERING_LIMIT,
         rate_max=setup.steering_rate_limit,
         speed_floor=SPEED_FLOOR,
@@ -384,8 +402,15 @@ def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
     )
 
 
-def _model_kite(setup: RealisticSetup) -> KiteParameters:
+def _true_kite(setup: RealisticSetup) -> KiteParameters:
+    """The kinematic kite of the kinematic plants: the V3's glide ratio at the initial tether length."""
     return KiteParameters(glide_ratio=model_glide_ratio(setup.tether_length), tether_length=setup.tether_length)
+
+
+def _model_kite(setup: RealisticSetup) -> KiteParameters:
+    """The controller's and filter's kite: the glide ratio with the set-up's error."""
+    E = (1.0 + setup.glide_ratio_error) * model_glide_ratio(setup.tether_length)
+    return KiteParameters(glide_ratio=E, tether_length=setup.tether_length)
 
 
 def _paths(setup: RealisticSetup, kite: KiteParameters) -> tuple[Path, Path]:
@@ -461,13 +486,15 @@ def _plant(setup: RealisticSetup, kite: KiteParameters) -> tuple[KitePlant, Actu
         return Plant(kite, substeps=4), ActuatorChain((SaturationActuator(U_GAMMA_MAX), delay))
     act = _steering_actuator(setup)
     steered = setup.controller is ControllerVariant.DYNAMIC_STEERING  # the set steering is the command
+    told = 1.0 + setup.turn_gain_error  # the steering map's turn gain, as the flight computer is told
     if setup.plant is PlantKind.STEERED_KINEMATIC:
         params = SteeringKiteParameters(glide_ratio=kite.glide_ratio, actuator=act)
-        smap = None if steered else SteeringMap(V3_TURN_LAW, STEERING_LIMIT)
+        law = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, V3_TURN_LAW.gravity, V3_TURN_LAW.delay_s)
+        smap = None if steered else SteeringMap(law, STEERING_LIMIT)
         return SteeringKitePlant(params, steering_map=smap), IdealActuator()
     pm = PointMassParameters(actuator=act)
     # the point mass yaws its wing by the law without gravity (gravity acts through the forces)
-    yaw = TurnLaw(V3_TURN_LAW.gain, V3_TURN_LAW.offset, 0.0, 0.0)
+    yaw = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, 0.0, 0.0)
     smap = None if steered else SteeringMap(yaw, STEERING_LIMIT)
     return PointMassKitePlant(pm, steering_map=smap), IdealActuator()
 
@@ -500,6 +527,8 @@ def dynamic_estimator_config(setup: RealisticSetup, kite: KiteParameters, config
         tether_length=setup.tether_length,
         initial_wind_speed=(1.0 + setup.wind_guess_error) * setup.wind_speed,
         sigma_q=(max(setup.noise_sigma, 1e-3),) * 3,
+        sigma_kite_speed=max(setup.speed_noise_sigma, 0.05),
+        process_wind=1.0,
     )
 
 
@@ -545,7 +574,7 @@ def build_loop(
     if setup.controller is ControllerVariant.WIND_FRAME:
         controller = WindFrameController(mpfc, WindFrameOptions(frame=PathFrame.WIND))
         start_phi = setup.wind_direction  # the kite starts on the path turned with the wind
-    plant, actuator = _plant(setup, kite)
+    plant, actuator = _plant(setup, _true_kite(setup))
     wind = _wind_field(setup)
     sensor = SensorChain(
         (Noise(sigma_q=setup.noise_sigma, seed=setup.seeds[1]),),
@@ -555,7 +584,7 @@ def build_loop(
     if setup.controller is ControllerVariant.DYNAMIC_STEERING:
         estimator = DynamicKalmanEstimator(dynamic_estimator_config(setup, kite, cfg))
         sensor = SensorChain(
-            (Noise(sigma_q=setup.noise_sigma, seed=setup.seeds[1]),),
+            (Noise(sigma_q=setup.noise_sigma, sigma_kite_speed=setup.speed_noise_sigma, seed=setup.seeds[1]),),
             source=TrueOutputs(
                 anemometer=GroundAnemometer(wind, ANEMOMETER_HEIGHT), kite=kite, airspeed=False, kite_speed=True
             ),

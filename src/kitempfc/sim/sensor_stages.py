@@ -1,9 +1,9 @@
 """Measurement stages of a :class:`~kitempfc.sim.sensors.SensorChain`: noise, bias, latency,
 sample-and-hold, dropouts, frozen channels.
 
-A stage sees a measurement as eight numbers ``(theta, phi, gamma, L, z, v_x, v_y,
-v_a)`` (:func:`pack`), grouped in :class:`Channel`\\ s (one instrument each), and
-returns eight new numbers; NaN means "no new value" (a dropout). Stages are
+A stage sees a measurement as ten numbers ``(theta, phi, gamma, L, z, v_x, v_y,
+v_a, v_k, delta)`` (:func:`pack`), grouped in :class:`Channel`\\ s (one instrument each), and
+returns ten new numbers; NaN means "no new value" (a dropout). Stages are
 frozen dataclasses (configuration compared and hashed); their run state
 (generator, buffers) is rebuilt by ``reset()``. Formulas: ``docs/wind.md``.
 """
@@ -40,8 +40,8 @@ __all__ = [
     "unpack",
 ]
 
-#: Entries of the packed measurement ``(theta, phi, gamma, L, z, v_x, v_y, v_a)``.
-SIZE = 8
+#: Entries of the packed measurement ``(theta, phi, gamma, L, z, v_x, v_y, v_a, v_k, delta)``.
+SIZE = 10
 
 
 class Channel(Enum):
@@ -52,6 +52,8 @@ class Channel(Enum):
     Z = "z"  #: reel rate [m/s]
     WIND = "wind"  #: horizontal wind (v_x, v_y) [m/s]
     AIRSPEED = "airspeed"  #: apparent wind speed at the kite v_a [m/s]
+    KITE_SPEED = "kite_speed"  #: kite speed over the ground v_k [m/s] (a GPS)
+    STEERING = "steering"  #: actual steering delta [-] (the steering actuator's position)
 
     @property
     def entries(self) -> slice:
@@ -65,6 +67,8 @@ _SLICES = {
     Channel.Z: slice(4, 5),
     Channel.WIND: slice(5, 7),
     Channel.AIRSPEED: slice(7, 8),
+    Channel.KITE_SPEED: slice(8, 9),
+    Channel.STEERING: slice(9, 10),
 }
 
 #: Every channel, in packing order.
@@ -107,24 +111,28 @@ def _inside(t: float, intervals: tuple[tuple[float, float], ...]) -> bool:
 
 
 def pack(m: Measurement) -> NDArray[np.float64]:
-    """The eight numbers ``(theta, phi, gamma, L, z, v_x, v_y, v_a)`` of a measurement (a new array)."""
+    """The ten numbers ``(theta, phi, gamma, L, z, v_x, v_y, v_a, v_k, delta)`` of a measurement (a new array)."""
     y = np.empty(SIZE)
     y[0:3] = m.q
     y[3] = m.L
     y[4] = m.z
     y[5:7] = m.wind
     y[7] = m.airspeed
+    y[8] = m.kite_speed
+    y[9] = m.steering
     return y
 
 
 def unpack(t: float, y: NDArray[np.float64]) -> Measurement:
-    """The :class:`Measurement` at ``t`` [s] of eight packed numbers."""
-    return Measurement(t, y[0:3].copy(), float(y[3]), float(y[4]), y[5:7].copy(), float(y[7]))
+    """The :class:`Measurement` at ``t`` [s] of ten packed numbers."""
+    return Measurement(
+        t, y[0:3].copy(), float(y[3]), float(y[4]), y[5:7].copy(), float(y[7]), float(y[8]), float(y[9])
+    )
 
 
 @runtime_checkable
 class MeasurementStage(Protocol):
-    """One step of a :class:`SensorChain`: eight packed numbers in, eight out."""
+    """One step of a :class:`SensorChain`: ten packed numbers in, ten out."""
 
     def reset(self) -> None:
         """Start a run."""
@@ -161,7 +169,9 @@ class Noise(GaussianDraws):
     """Independent zero-mean Gaussian noise per channel.
 
     ``y + sigma * n`` with ``n`` eight standard normal numbers per sample from
-    ``numpy.random.default_rng(seed)`` (re-seeded by :meth:`reset`).
+    ``numpy.random.default_rng(seed)`` for the first eight entries and, when the kite speed or the
+    steering has noise, two more from ``numpy.random.default_rng([seed, 1])`` (so that the noise of
+    the other channels does not depend on them); re-seeded by :meth:`reset`.
 
     Parameters
     ----------
@@ -175,6 +185,10 @@ class Noise(GaussianDraws):
         On each wind component [m/s], >= 0.
     sigma_airspeed : float
         On the airspeed [m/s], >= 0.
+    sigma_kite_speed : float
+        On the kite speed [m/s], >= 0.
+    sigma_steering : float
+        On the actual steering [-], >= 0.
     seed : int
         >= 0.
     """
@@ -185,8 +199,12 @@ class Noise(GaussianDraws):
     sigma_wind: float = 0.0
     sigma_airspeed: float = 0.0
     seed: int = 0
+    sigma_kite_speed: float = 0.0
+    sigma_steering: float = 0.0
     _sigma: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
+    _extra: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _rng_extra: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
@@ -197,13 +215,27 @@ class Noise(GaussianDraws):
         sa = v.nonnegative("sigma_airspeed", self.sigma_airspeed, unit="m/s")
         for name, val in (("sigma_L", sl), ("sigma_z", sz), ("sigma_wind", sw), ("sigma_airspeed", sa)):
             object.__setattr__(self, name, val)
+        sk = v.nonnegative("sigma_kite_speed", self.sigma_kite_speed, unit="m/s")
+        sd = v.nonnegative("sigma_steering", self.sigma_steering)
+        object.__setattr__(self, "sigma_kite_speed", sk)
+        object.__setattr__(self, "sigma_steering", sd)
         object.__setattr__(self, "seed", v.seed("noise seed", self.seed))
         object.__setattr__(self, "_sigma", np.array([*sq, sl, sz, sw, sw, sa]))
+        object.__setattr__(self, "_extra", np.array([sk, sd]))
         self.reset()
+
+    def reset(self) -> None:
+        """Re-seed both generators: the next run repeats the noise."""
+        super().reset()
+        object.__setattr__(self, "_rng_extra", np.random.default_rng([self.seed, 1]))
 
     def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y + sigma * n``."""
-        return y + self.draw()
+        out = y.copy()
+        out[:8] += self.draw()
+        if self._extra[0] > 0.0 or self._extra[1] > 0.0:
+            out[8:10] += self._extra * self._rng_extra.standard_normal(2)
+        return out
 
 
 @dataclass(frozen=True)
@@ -222,6 +254,10 @@ class Bias:
         On ``(v_x, v_y)`` [m/s].
     airspeed : float
         [m/s].
+    kite_speed : float
+        [m/s].
+    steering : float
+        [-].
     """
 
     q: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -229,6 +265,8 @@ class Bias:
     z: float = 0.0
     wind: tuple[float, float] = (0.0, 0.0)
     airspeed: float = 0.0
+    kite_speed: float = 0.0
+    steering: float = 0.0
     _b: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -239,7 +277,11 @@ class Bias:
         object.__setattr__(self, "L", v.finite("bias L", self.L, unit="m"))
         object.__setattr__(self, "z", v.finite("bias z", self.z, unit="m/s"))
         object.__setattr__(self, "airspeed", v.finite("bias airspeed", self.airspeed, unit="m/s"))
-        object.__setattr__(self, "_b", np.array([*q, self.L, self.z, *w, self.airspeed]))
+        object.__setattr__(self, "kite_speed", v.finite("bias kite_speed", self.kite_speed, unit="m/s"))
+        object.__setattr__(self, "steering", v.finite("bias steering", self.steering))
+        object.__setattr__(
+            self, "_b", np.array([*q, self.L, self.z, *w, self.airspeed, self.kite_speed, self.steering])
+        )
 
     def reset(self) -> None:
         """Nothing to reset."""

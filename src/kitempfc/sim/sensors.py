@@ -8,8 +8,8 @@ order, at every controller sample::
     SensorChain((Latency(0.2), Noise(sigma_q=0.002, seed=1), Dropout(0.05, Channel.WIND, seed=2)))
 
 The stages (defined in :mod:`.sensor_stages`, re-exported here) see the
-measurement as eight numbers ``(theta, phi, gamma, L, z, v_x, v_y, v_a)`` grouped
-in :class:`Channel`\\ s and return eight new numbers; NaN means "no new value" (a
+measurement as ten numbers ``(theta, phi, gamma, L, z, v_x, v_y, v_a, v_k, delta)`` grouped
+in :class:`Channel`\\ s and return ten new numbers; NaN means "no new value" (a
 dropout). The chain resets every stage at the start of a run. Formulas:
 ``docs/wind.md``.
 """
@@ -210,4 +210,4 @@ class SensorChain:
         y = pack(raw)
         for s in self.stages:
             y = s.apply(t, y)
-        return unpack(t, y)._replace(kite_speed=raw.kite_speed, steering=raw.steering)
+        return unpack(t, y)
