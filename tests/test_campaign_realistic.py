@@ -55,7 +55,10 @@ def test_every_field_maps_from_its_toml_value() -> None:
     assert all(isinstance(x, (str, int, float, bool)) for x in table.values())  # TOML values, enums by name
     data = {"name": "r", "realistic": table}
     assert _setups(data) == [default]
-    assert tomllib.loads("x = inf")["x"] == math.inf == table["steering_rate_limit"]
+    assert table["steering_rate_limit"] == 0.26
+    assert tomllib.loads("x = inf")["x"] == math.inf  # TOML writes the field's "none" as inf
+    inf = _setups({"name": "r", "realistic": {**table, "steering_rate_limit": math.inf}})
+    assert inf == [default.replace(steering_rate_limit=math.inf)]
 
 
 def test_every_enum_member_by_name() -> None:
@@ -68,7 +71,12 @@ def test_every_enum_member_by_name() -> None:
 
 def test_table_overrides_and_seeds() -> None:
     data = _spec(
-        realistic={"plant": "KINEMATIC", "dead_time": 0, "steering_rate_limit": math.inf},
+        realistic={
+            "plant": "KINEMATIC",
+            "controller": "HEADING_RATE",
+            "dead_time": 0,
+            "steering_rate_limit": math.inf,
+        },
         controllers=[{"name": "ground"}, {"name": "wind", "realistic": {"controller": "WIND_FRAME"}}],
         vary={"noise_sigma": {"kind": "grid", "values": [0.005, 0.02]}},
         samples=2,
@@ -183,7 +191,11 @@ def test_shipped_robustness_spec_is_the_sweep() -> None:
 
 def test_run_rows_from_campaign_rows() -> None:
     # base and dead time 1 s are one set-up: one run per seed serves both cells
-    chosen = [c for c in cells(6.0, ("base", "dead-time")) if c.value in ("realistic-figure8", "1 s", "0 s")]
+    chosen = [
+        c
+        for c in cells(6.0, ("base", "dead-time"), ("heading-rate",))
+        if c.value in ("realistic-figure8", "1 s", "0 s")
+    ]
     spec = robustness_spec(chosen, 2)
     planned = plan_runs(spec)
     assert len(planned) == 4
@@ -220,7 +232,8 @@ def _direct(setup: RealisticSetup) -> dict[str, Any]:
     inside = np.isfinite(u).all(axis=1) & (u[:, 0] >= -1e-9) & (np.abs(u[:, 1]) <= U_GAMMA_MAX + 1e-9)
     return {
         "crashed": int(m.crashed),
-        "converged": int(conv),
+        # converged: by the rule and for at least the second half of the run
+        "converged": int(conv and m.converge_time <= 0.5 * setup.duration + 1e-9),
         "converge_time": m.converge_time,
         "rms_dist": m.rms_distance_after_convergence,
         "rms_dist_m": m.rms_distance_after_convergence_m,
@@ -241,14 +254,14 @@ def test_robustness_cells_as_a_campaign_reproduce_run_setup(tmp_path: FsPath) ->
     # a point-mass cell that converges within 6 s and a wind-frame cell (judged in the wind frame)
     chosen = [
         c
-        for c in cells(6.0, ("dead-time", "direction"))
+        for c in cells(6.0, ("dead-time", "direction"), ("heading-rate",))
         if (c.factor, c.value) in {("dead-time", "0 s"), ("direction", "30 deg")}
     ]
     spec = robustness_spec(chosen, 2)
     run_campaign(spec, tmp_path / "c", workers=1)
     rows = run_rows(spec, chosen, read_results(tmp_path / "c").to_pylist())
     assert [(r["cell"], r["seed"]) for r in rows] == [(0, 0), (0, 1), (1, 0), (1, 1)]
-    assert any(r["converged"] for r in rows)
+    assert any(math.isfinite(r["converge_time"]) for r in rows)
     for r in rows:
         expected = _direct(chosen[r["cell"]].setup.replace(seed=r["seed"]))
         for key, x in expected.items():

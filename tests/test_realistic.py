@@ -15,6 +15,7 @@ from kitempfc.cli import main
 from kitempfc.errors import ConfigurationError
 from kitempfc.experiments.robustness import CELL_COLUMNS, RUN_COLUMNS, cells
 from kitempfc.sim.realistic import (
+    HEADING_RATE_SETUP,
     U_GAMMA_MAX,
     ControllerVariant,
     PlantKind,
@@ -27,6 +28,7 @@ from kitempfc.sim.realistic import (
     u_gamma_bound,
 )
 from kitempfc.sim.scenarios import EXTENSION_SCENARIOS, get_scenario
+from kitempfc.system.plants import InputKind
 from kitempfc.system.pointmass import PointMassKitePlant
 from kitempfc.system.windfield import MannTurbulence
 
@@ -139,12 +141,17 @@ def test_the_controller_never_gets_the_truth(short_runs: tuple) -> None:
 
 
 def test_kinematic_and_steered_plants_build() -> None:
-    kin = build_loop(RealisticSetup(plant=PlantKind.KINEMATIC, dead_time=0.3, turbulence_intensity=0.0))
+    old = HEADING_RATE_SETUP
+    kin = build_loop(old.replace(plant=PlantKind.KINEMATIC, dead_time=0.3, turbulence_intensity=0.0))
     assert type(kin.plant).__name__ == "Plant" and kin.wind.__class__.__name__ == "PowerLawProfile"
-    steer = build_loop(RealisticSetup(plant=PlantKind.STEERED_KINEMATIC))
-    assert type(steer.plant).__name__ == "SteeringKitePlant"
-    assert RealisticSetup().controller is ControllerVariant.HEADING_RATE
-    wind = build_loop(RealisticSetup(controller=ControllerVariant.WIND_FRAME, wind_direction=0.5))
+    steer = build_loop(old.replace(plant=PlantKind.STEERED_KINEMATIC))
+    assert type(steer.plant).__name__ == "SteeringKitePlant" and steer.plant.input_kind is InputKind.HEADING_RATE
+    assert RealisticSetup().controller is ControllerVariant.DYNAMIC_STEERING
+    with pytest.raises(ConfigurationError, match="needs a plant with a steering actuator"):
+        RealisticSetup(plant=PlantKind.KINEMATIC)
+    steered = build_loop(RealisticSetup(plant=PlantKind.STEERED_KINEMATIC))
+    assert steered.plant.input_kind is InputKind.STEERING  # the set steering is the command: no steering map
+    wind = build_loop(old.replace(controller=ControllerVariant.WIND_FRAME, wind_direction=0.5))
     assert type(wind.controller).__name__ == "WindFrameController"
     assert wind.q0[1] == pytest.approx(0.5)  # starts on the path turned with the wind
 
@@ -170,7 +177,11 @@ def test_robustness_cells() -> None:
     factors = {c.factor for c in cl}
     assert factors == {
         "base",
+        "rate-limit",
         "dead-time",
+        "dead-time-error",
+        "turn-gain-error",
+        "glide-ratio-error",
         "kinematic-delay",
         "wind",
         "wind-known",
@@ -180,6 +191,13 @@ def test_robustness_cells() -> None:
         "direction-ground",
         "steered",
     }
+    base = [c for c in cl if c.factor == "base"]
+    assert [c.setup.controller for c in base] == [ControllerVariant.DYNAMIC_STEERING, ControllerVariant.HEADING_RATE]
+    assert base[1].setup == HEADING_RATE_SETUP.replace(duration=60.0)  # the earlier default, as it was
+    winds = [c.setup.wind_speed for c in cl if c.factor == "wind" and c.setup.controller.name == "DYNAMIC_STEERING"]
+    assert winds == [6.0, 7.0, 8.0, 10.0, 13.0]
+    errs = [c.setup.turn_gain_error for c in cl if c.factor == "turn-gain-error"]
+    assert errs == [-0.2, 0.2, -0.2, 0.2]
     wf = [c for c in cl if c.factor == "direction"]
     assert [c.setup.controller for c in wf] == [ControllerVariant.WIND_FRAME] * 3
     kin = [c for c in cl if c.factor == "kinematic-delay"]
@@ -188,12 +206,16 @@ def test_robustness_cells() -> None:
     assert all(c.setup.duration == 60.0 for c in cl)
     with pytest.raises(ConfigurationError, match="factor"):
         cells(60.0, ("speed",))
+    with pytest.raises(ConfigurationError, match="controller"):
+        cells(60.0, ("base",), ("pid",))
+    assert len(cells(60.0, ("base",), ("dynamic",))) == 1
 
 
 @pytest.mark.slow
 def test_robustness_quick_writes_its_table(tmp_path: object) -> None:
     out = f"{tmp_path}/rob"
     argv = ["robustness", "--quick", "--seeds", "1", "--duration", "6", "--factors", "base,noise", "--out", out]
+    argv += ["--controllers", "heading-rate"]
     rc = main([*argv, "--no-progress"])
     assert rc == 0
     with open(f"{out}/robustness.csv") as fh:
@@ -217,7 +239,7 @@ def test_robustness_quick_writes_its_table(tmp_path: object) -> None:
     assert table.num_rows == 4 and set(table.column("status").to_pylist()) == {"ok"}
     md = (FsPath(out) / "robustness.md").read_text()
     assert "| factor | value |" in md and "realistic-figure8" in md
-    assert main(["robustness", "--quick", "--out", out, "--factors", "base"]) == 2  # refuses to overwrite
+    assert main(["robustness", "--quick", "--out", out, "--factors", "base", "--controllers", "heading-rate"]) == 2
     assert main([*argv, "--overwrite", "--no-progress"]) == 2  # the campaign is there: --resume continues it
     before = (FsPath(out) / "robustness_runs.csv").read_text()
     assert main([*argv, "--resume", "--no-progress"]) == 0  # nothing left to fly: the tables again
