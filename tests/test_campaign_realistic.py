@@ -284,3 +284,16 @@ def test_realistic_runs_with_faults_and_series(tmp_path: FsPath) -> None:
     assert row["status"] == "ok" and row["error"] == "" and row["m_crashed"] == 0.0
     assert row["m_faults_nan"] > 0 and row["m_bad_commands"] == 0.0
     assert math.isfinite(row["m_rms_distance_t20"]) and math.isfinite(row["m_wind_estimated_final"])
+
+
+@pytest.mark.slow
+def test_a_dynamic_steering_cell_flies_as_run_setup_does(tmp_path: FsPath) -> None:
+    # the campaign flies the whole set-up: in weak wind its winch stands still as run_setup's does
+    chosen = [c for c in cells(6.0, ("wind",), ("dynamic",)) if c.value == "6 m/s"]
+    spec = robustness_spec(chosen, 1)
+    run_campaign(spec, tmp_path / "c", workers=1)
+    row = read_results(tmp_path / "c").to_pylist()[0]
+    direct = run_setup(chosen[0].setup.replace(seed=0))
+    assert direct.z[-1] < direct.z[0] == 1.0  # the winch stopped reeling out
+    d = distance_series(direct)
+    assert row["m_rms_distance_t20"] == float(np.sqrt(np.mean(d[direct.t >= 3.0] ** 2)))

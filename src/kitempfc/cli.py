@@ -262,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("bench", "experiments.bench", "solver benchmark: configurations side by side (table, JSON, Markdown)"),
         ("study", "experiments.study", "terminal-constraint study and convergence-field figures"),
         ("identify", "experiments.identify", "fit the speed and turn-rate laws to flight data (JSON, figures)"),
+        ("identify-model", "experiments.identify_model", "fit the dynamic steering model to a logged flight (JSON)"),
         ("validate", "experiments.validate", "prediction benchmark of the kite models on flight data (CSV, figure)"),
         ("campaign-report", "analysis.campaign_report", "statistics of a campaign: tables (Markdown, CSV), figures"),
         ("report", "analysis.report_command", "interactive HTML report of a run or campaign directory (report.html)"),

@@ -214,6 +214,7 @@ class Loop:
     frame: float = 0.0
     evaluate: Callable[[SimulationResult], SimulationResult] | None = None
     counts: FaultCounts = field(default_factory=FaultCounts)
+    winch: Any = None
 
 
 def _scenario_loop(d: ScenarioRun) -> Loop:
@@ -272,6 +273,7 @@ def _realistic_loop(d: RealisticRun) -> Loop:
         meta={"setup": setup, "seed": setup.seed, "config": repr(loop.config)},
         frame=setup.wind_direction if setup.controller is ControllerVariant.WIND_FRAME else 0.0,
         evaluate=evaluated,
+        winch=loop.winch,
     )
 
 
@@ -327,6 +329,7 @@ def fly(loop: Loop, *, name: str) -> Flight:
             actuator=loop.actuator,
             dt=loop.dt,
             tau0=loop.tau0,
+            winch=loop.winch,
         )
     except StateError as exc:
         if _LEFT_Q not in str(exc):
