@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
 import kitempfc as k
 from kitempfc.analysis.metrics import distance_series
 from kitempfc.errors import ConfigurationError, PathAssumptionError
-from kitempfc.ocp.dynamic_steering import GRAVITY, DynamicSteeringModel, air_relative, ground_course
+from kitempfc.ocp.dynamic_steering import COEFFICIENTS, GRAVITY, DynamicSteeringModel, air_relative, ground_course
 from kitempfc.system.plants import InputKind
 
 PATH = k.lemniscate(h=0.6, a=-0.1, check_admissibility=False)
@@ -41,12 +43,32 @@ def test_transcription_sizes_and_parameters() -> None:
     ocp = k.OCP(k.MPFCConfig(horizon=6, dt=0.2, model=model), PATH.family)
     assert (ocp.nx, ocp.nu) == (6, 2)
     assert model.state_names == ("theta", "phi", "chi", "tau", "delta", "u")
-    assert set(ocp.layout.model) == {"steering_prev", "turn_bias"}
-    np.testing.assert_array_equal(ocp.ubw[ocp.u_index[:, 1]], 0.35)
+    tuning = {"delta_max", "rate_max", "speed_floor", "speed_floor_weight", "steering_rate_weight"}
+    assert set(ocp.layout.model) == {"steering_prev", "turn_bias", *COEFFICIENTS, *tuning}
+    # the range and the rate are parameters of rows of their own: the box is the whole range
+    np.testing.assert_array_equal(ocp.ubw[ocp.u_index[:, 1]], 1.0)
     assert ocp.stage_rows["steering-rate"] == ocp.n_g - 6  # one rate row per stage, the last rows
+    assert ocp.stage_rows["steering-range"] == ocp.n_g - 12
+    other = k.OCP(
+        k.MPFCConfig(horizon=6, dt=0.2, model=replace(model, delta_max=0.5, rate_max=0.4, speed_floor=8.0)), PATH.family
+    )
+    for name in ("lbg", "ubg", "lbw", "ubw"):  # one compiled solver for both
+        np.testing.assert_array_equal(getattr(other, name), getattr(ocp, name))
+    assert other.layout.model == ocp.layout.model
+    x = np.array([0.6, 0.2, 1.1, 0.3, 0.1, 24.0])
+    p = other.parameters(x, WIND, 4.19, 300.0, 0.0, 0.0, PATH.parameter_vector, model={"steering_prev": 0.1})
+    U = [[0.5, 0.3]] * 6
+    W = np.concatenate([np.concatenate([x, u]) for u in U] + [x])
+    g = np.asarray(ca.Function("g", [other.w, other.p], [other.g])(W, p)).reshape(-1)
+    rows = slice(other.stage_rows["steering-range"], other.n_g)
+    np.testing.assert_allclose(g[rows], [0.3 / 0.5] * 6 + [0.2 / 0.4] + [0.0] * 5)
     assert ocp.model_residual.numel() == 6 + 6  # the speed floor on x_1..x_N, the rate cost on u_0..u_5
-    without = k.OCP(k.MPFCConfig(horizon=6, dt=0.2, model=DynamicSteeringModel(rate_max=math.inf)), PATH.family)
+    without = k.OCP(
+        k.MPFCConfig(horizon=6, dt=0.2, model=DynamicSteeringModel(rate_max=math.inf, steering_rate_weight=0.0)),
+        PATH.family,
+    )
     assert "steering-rate" not in without.stage_rows and "steering_prev" not in without.layout.model
+    assert "speed_floor" in without.layout.model and "steering_rate_weight" not in without.layout.model
 
 
 def test_the_right_hand_side_is_the_documented_one() -> None:
@@ -80,7 +102,7 @@ def test_massless_without_gravity_and_crosswind_is_the_papers_speed() -> None:
     ocp = k.OCP(k.MPFCConfig(horizon=4, dt=0.2, model=model), PATH.family)
     theta, phi = 0.5, 0.0
     wind = np.array([10.0, 0.0])
-    w_n, w_e, w_r = k.wind_components(theta, phi, (10.0, 0.0))
+    _, w_e, w_r = k.wind_components(theta, phi, (10.0, 0.0))
     assert w_e == pytest.approx(0.0, abs=1e-12)
     E, z, L = 4.0, 0.0, 200.0
     u = E * (w_r - z)
@@ -100,7 +122,7 @@ def test_the_path_check_uses_the_steering_authority() -> None:
     assert 0.2 < np.max(np.abs(delta)) < 0.35
     model.check_path(PATH, KITE, cfg)  # admissible
     tight = k.lemniscate(h=0.6, a=-0.05, check_admissibility=False)
-    with pytest.raises(PathAssumptionError, match="needs the steering .* beyond delta_max = 0.35"):
+    with pytest.raises(PathAssumptionError, match=r"needs the steering .* beyond delta_max = 0.35"):
         model.check_path(tight, KITE, cfg)
     with pytest.raises(PathAssumptionError, match="dynamic steering model"):
         k.MPFController(tight, KITE, cfg)
@@ -109,7 +131,9 @@ def test_the_path_check_uses_the_steering_authority() -> None:
 @pytest.fixture(scope="module")
 def controller() -> k.MPFController:
     model = DynamicSteeringModel()
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False)
+    cfg = k.MPFCConfig(
+        horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False
+    )
     return k.MPFController(PATH, KITE, cfg)
 
 
@@ -139,7 +163,7 @@ def test_commands_are_set_steerings_in_range_and_rate(controller: k.MPFControlle
 
 
 def test_the_papers_controller_refuses_a_kite_speed() -> None:
-    with pytest.raises(ConfigurationError, match="kite_speed .* only used by a prediction model with the speed"):
+    with pytest.raises(ConfigurationError, match=r"kite_speed .* only used by a prediction model with the speed"):
         k.MPFController(k.lemniscate()).step([0.6, 0.0, 1.0], kite_speed=20.0)
 
 
@@ -149,7 +173,9 @@ def test_flies_the_point_mass_through_the_v3_actuator() -> None:
     act = k.SteeringActuatorParameters(dead_time=1.0, limit=0.35, rate_limit=0.26, time_constant=0.0)
     plant = k.PointMassKitePlant(k.PointMassParameters(actuator=act))
     model = DynamicSteeringModel()
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False)
+    cfg = k.MPFCConfig(
+        horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False
+    )
     ctrl = k.MPFController(PATH, KITE, cfg)
     tau0 = math.pi / 2
     q0 = PATH.reference(tau0) + np.array([0.02, 0.0, 0.0])

@@ -153,9 +153,7 @@ def _values(key: str, raw: Any, *, strings: bool, infinite: bool = False) -> tup
         raise ConfigurationError(f"{key} must be a non-empty list, got {raw!r}")
     out: list[Value] = []
     for i, x in enumerate(raw):
-        if strings and isinstance(x, str):
-            out.append(x)
-        elif infinite and isinstance(x, float) and math.isinf(x):
+        if (strings and isinstance(x, str)) or (infinite and isinstance(x, float) and math.isinf(x)):
             out.append(x)
         else:
             out.append(number(f"{key}[{i}]", x, rule="a finite number" + (" or a string" if strings else "")))

@@ -399,6 +399,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--glide-ratio", type=float, default=None, help="the glide ratio E when known (default: fitted)"
     )
     parser.add_argument("--phase", default="traction", help="the phase of a flight-data cycle (default traction)")
+    parser.add_argument(
+        "--windows", type=int, default=200, help="number of 1 s prediction windows fitted (>= 10, default 200)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -412,7 +415,9 @@ def run(args: argparse.Namespace) -> int:
         from ..data.loader import load_cycle
 
         log = ControlLog.from_cycle(load_cycle(path), args.phase)
-    ident = identify_model(log, glide_ratio=args.glide_ratio)
+    if args.windows < 10:
+        raise ConfigurationError(f"--windows must be >= 10, got {args.windows}")
+    ident = identify_model(log, glide_ratio=args.glide_ratio, windows=args.windows)
     FsPath(args.out).write_text(ident.to_json() + "\n", encoding="utf-8")
     s = ident.scores
     print(

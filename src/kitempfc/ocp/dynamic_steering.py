@@ -51,10 +51,22 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..system.paths import Path
     from .config import MPFCConfig
 
-__all__ = ["GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
+__all__ = ["COEFFICIENTS", "GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
 
 #: Gravitational acceleration g [m/s^2].
 GRAVITY = 9.81
+#: The bounds and weights that are NLP parameters besides the coefficients.
+_TUNING = ("delta_max", "rate_max", "speed_floor", "speed_floor_weight", "steering_rate_weight")
+#: The model's coefficients, NLP parameters of the OCP (one compiled solver for every value).
+COEFFICIENTS = (
+    "turn_gain",
+    "turn_offset",
+    "gravity_gain",
+    "time_constant",
+    "speed_length",
+    "gravity_speed_gain",
+    "turn_drag",
+)
 
 
 def air_relative(q: Any, kite_speed: float, wind_ned: tuple[float, float]) -> tuple[float, float]:
@@ -107,12 +119,16 @@ class DynamicSteeringModel(PredictionModel):
     speed_floor : float
         Speed [m/s] (>= 0) below which the plan is penalised, ``w_v (u_floor - u)^2`` per second on
         every predicted state: a soft floor that lets the controller leave the path rather than fly
-        into a stall (0: none). Default 0.
+        into a stall (0: none). Default 12 m/s, about half the V3's speed on the path in 10 m/s wind.
     speed_floor_weight : float
         :math:`w_v` [1/(m/s)^2/s] (>= 0). Default 10.
     steering_rate_weight : float
         Weight [s] (>= 0) of the squared rate of the set steering ``((delta_k - delta_{k-1}) / dt)^2``
-        per second, the first against the last command: smooth commands. Default 0.
+        per second, the first against the last command: smooth commands. Default 0.3 s.
+
+    The coefficients, the range and the rate bound, the speed floor and the weights are NLP
+    parameters: models that differ in their values share one compiled solver (whether the rate
+    bound, the speed floor and the rate cost are there at all is structural).
 
     The dead time of the set steering is :attr:`kitempfc.MPFCConfig.input_delay`; the lift-to-drag
     ratio ``E`` is the controller's glide ratio (:attr:`kitempfc.KiteParameters.glide_ratio`).
@@ -128,9 +144,9 @@ class DynamicSteeringModel(PredictionModel):
     gravity_speed_gain: float = 1.1
     turn_drag: float = 0.08
     min_speed: float = 3.0
-    speed_floor: float = 0.0
+    speed_floor: float = 12.0
     speed_floor_weight: float = 10.0
-    steering_rate_weight: float = 0.0
+    steering_rate_weight: float = 0.3
 
     def __post_init__(self) -> None:
         def put(name: str, value: float) -> None:
@@ -181,11 +197,32 @@ class DynamicSteeringModel(PredictionModel):
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
+        """The last command (for the rate bound and cost), a turn-rate bias and the model's coefficients:
+        NLP parameters, so that models with other coefficients share one compiled solver."""
         uses_prev = self.rate_bounded or self.steering_rate_weight > 0
-        return ("steering_prev", "turn_bias") if uses_prev else ("turn_bias",)
+        bounds = ("delta_max", "rate_max") if self.rate_bounded else ("delta_max",)
+        floor = ("speed_floor", "speed_floor_weight") if self._floored else ()
+        cost = ("steering_rate_weight",) if self.steering_rate_weight > 0 else ()
+        return (("steering_prev",) if uses_prev else ()) + ("turn_bias", *COEFFICIENTS, *bounds, *floor, *cost)
+
+    @property
+    def _floored(self) -> bool:
+        return self.speed_floor > 0 and self.speed_floor_weight > 0
+
+    def parameter_defaults(self) -> dict[str, float]:
+        out = {
+            "steering_prev": 0.0,
+            "turn_bias": 0.0,
+            **{c: float(getattr(self, c)) for c in (*COEFFICIENTS, *_TUNING)},
+        }
+        return {name: out[name] for name in self.parameter_names}
 
     def input_bound(self, config: MPFCConfig) -> float:
         return self.delta_max
+
+    def input_box(self, config: MPFCConfig) -> float:
+        """The whole range 1: ``delta_max`` is a parameter of a row of its own (:meth:`stage_rows`)."""
+        return 1.0
 
     def _tangential(self, x: Any, p: ParameterView) -> tuple[Any, Any, Any]:
         """``(w_N, w_E, W)``: the tangential wind and the radial apparent wind ``w_r - z`` at ``x``."""
@@ -193,15 +230,16 @@ class DynamicSteeringModel(PredictionModel):
         return w_n, w_e, w_r - p.reel_rate
 
     def turn_rate(self, x: Any, p: ParameterView) -> Any:
-        """The air-relative turn rate ``chi_dot`` [rad/s] at ``x`` (CasADi or numbers)."""
+        """The air-relative turn rate ``chi_dot`` [rad/s] at ``x`` (CasADi; the coefficients from ``p``)."""
         _, _, W = self._tangential(x, p)
         u = x[5]
         va = ca.sqrt(u * u + W * W)
+        c = p.model
         return (
-            self.turn_gain * va * x[4]
-            + self.turn_offset * va
-            + self.gravity_gain * GRAVITY * ca.cos(x[0]) * ca.sin(x[2]) / ca.fmax(u, self.min_speed)
-            + p.model["turn_bias"]
+            c["turn_gain"] * va * x[4]
+            + c["turn_offset"] * va
+            + c["gravity_gain"] * GRAVITY * ca.cos(x[0]) * ca.sin(x[2]) / ca.fmax(u, self.min_speed)
+            + c["turn_bias"]
         )
 
     def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
@@ -211,10 +249,11 @@ class DynamicSteeringModel(PredictionModel):
         v_n = w_n + speed_u * ca.cos(chi)
         v_e = w_e + speed_u * ca.sin(chi)
         chi_dot = self.turn_rate(x, p)
+        c = p.model
         u_dot = (
-            (p.glide_ratio * W - speed_u) * va / self.speed_length
-            - self.gravity_speed_gain * GRAVITY * ca.cos(theta) * ca.cos(chi)
-            - self.turn_drag * (speed_u * chi_dot) ** 2 / va
+            (p.glide_ratio * W - speed_u) * va / c["speed_length"]
+            - c["gravity_speed_gain"] * GRAVITY * ca.cos(theta) * ca.cos(chi)
+            - c["turn_drag"] * (speed_u * chi_dot) ** 2 / va
         )
         L = p.tether_length
         return ca.vertcat(
@@ -222,7 +261,7 @@ class DynamicSteeringModel(PredictionModel):
             v_e / (L * ca.cos(theta)),
             chi_dot,
             u[0],
-            (u[1] - delta) / self.time_constant,
+            (u[1] - delta) / c["time_constant"],
             u_dot,
         )
 
@@ -241,25 +280,28 @@ class DynamicSteeringModel(PredictionModel):
     def stage_rows(
         self, U: list[Any], p: ParameterView, config: MPFCConfig
     ) -> list[tuple[str, list[Any], float, float]]:
+        c = p.model
+        out = [("steering-range", [uk[1] / c["delta_max"] for uk in U], -1.0, 1.0)]
         if not self.rate_bounded:
-            return []
-        step = self.rate_max * config.dt
+            return out
+        dt = config.dt
         rows: list[Any] = []
-        prev = p.model["steering_prev"]
+        prev = c["steering_prev"]
         for uk in U:
-            rows.append(uk[1] - prev)
+            rows.append((uk[1] - prev) / c["rate_max"])
             prev = uk[1]
-        return [("steering-rate", rows, -step, step)]
+        return [*out, ("steering-rate", rows, -dt, dt)]
 
     def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: MPFCConfig) -> list[Any]:
         out: list[Any] = []
         dt = config.dt
-        if self.speed_floor > 0 and self.speed_floor_weight > 0:
-            scale = math.sqrt(dt * self.speed_floor_weight)
-            out += [scale * ca.fmax(0.0, self.speed_floor - x[5]) for x in X[1:]]
+        c = p.model
+        if self._floored:
+            scale = ca.sqrt(dt * c["speed_floor_weight"])
+            out += [scale * ca.fmax(0.0, c["speed_floor"] - x[5]) for x in X[1:]]
         if self.steering_rate_weight > 0:
-            scale = math.sqrt(dt * self.steering_rate_weight) / dt
-            prev = p.model["steering_prev"]
+            scale = ca.sqrt(dt * c["steering_rate_weight"]) / dt
+            prev = c["steering_prev"]
             for uk in U:
                 out.append(scale * (uk[1] - prev))
                 prev = uk[1]
@@ -367,8 +409,8 @@ class _DynamicTracker(ModelTracker):
         return np.array([q[0], q[1], chi, inputs.tau, delta, u])
 
     def parameters(self) -> dict[str, float]:
-        out = {"turn_bias": 0.0}
-        if "steering_prev" in self.model.parameter_names:
+        out = self.model.parameter_defaults()
+        if "steering_prev" in out:
             out["steering_prev"] = self.last_command
         return out
 

@@ -210,6 +210,12 @@ class PredictionModel(abc.ABC):
         """The rate of :meth:`output` along ``xdot`` (CasADi); ``xdot[0:3]`` for the output ``x[0:3]``."""
         return xdot[0:3]
 
+    def input_box(self, config: MPFCConfig) -> float:
+        """The bound ``b`` of the variable bound ``|u_1| <= b`` compiled into the solver; by default
+        :meth:`input_bound`. A model whose bound is an NLP parameter returns a wider box and bounds
+        ``u_1`` in :meth:`stage_rows`."""
+        return self.input_bound(config)
+
     def stage_rows(
         self, U: list[Any], p: ParameterView, config: MPFCConfig
     ) -> list[tuple[str, list[Any], float, float]]:

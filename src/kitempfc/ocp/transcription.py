@@ -279,7 +279,7 @@ class OCP:
         nx, nu = self.nx, self.nu
         x_lb = np.array([0.0, -ph_hi, -big, -big] + [-big] * (nx - 4))
         x_ub = np.array([th_hi, ph_hi, big, big] + [big] * (nx - 4))
-        u_max = cfg.model.input_bound(cfg)
+        u_max = cfg.model.input_box(cfg)
         u_lb = np.array([0.0, -u_max])
         u_ub = np.array([cfg.u_tau_max, u_max])
         lbw: list[NDArray[np.float64]] = []

@@ -108,10 +108,6 @@ SHEAR_EXPONENT = 0.229
 ANEMOMETER_HEIGHT = 6.0
 #: Offset [rad] of the initial elevation above the path's crossing point.
 START_OFFSET = 0.05
-#: Soft speed floor [m/s] of the dynamic steering controller's plan (the kite leaves the path rather than stall).
-SPEED_FLOOR = 12.0
-#: Weight [s] of the squared rate of the set steering in the dynamic steering controller's cost.
-STEERING_RATE_WEIGHT = 0.3
 #: Estimated wind speeds [m/s] between which the dynamic steering set-up's winch goes from standing
 #: still to the scheduled reel-out speed (:class:`~kitempfc.sim.winch.WindAdaptiveWinch`).
 WINCH_LOW, WINCH_FULL = 7.5, 10.0
@@ -391,14 +387,12 @@ HEADING_RATE_SETUP = RealisticSetup(
 
 
 def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
-    """The dynamic steering model of the V3 point mass with the set-up's actuator range and rate, a soft
-    speed floor of :data:`SPEED_FLOOR` and a cost on the rate of the set steering (smooth commands)."""
+    """The dynamic steering model of the V3 point mass (its defaults: a soft speed floor, a cost on the
+    rate of the set steering) with the set-up's actuator range and rate and its turn-gain error."""
     return DynamicSteeringModel(
         turn_gain=(1.0 + setup.turn_gain_error) * DynamicSteeringModel().turn_gain,
         delta_max=STEERING_LIMIT,
         rate_max=setup.steering_rate_limit,
-        speed_floor=SPEED_FLOOR,
-        steering_rate_weight=STEERING_RATE_WEIGHT,
     )
 
 

@@ -125,9 +125,7 @@ def pack(m: Measurement) -> NDArray[np.float64]:
 
 def unpack(t: float, y: NDArray[np.float64]) -> Measurement:
     """The :class:`Measurement` at ``t`` [s] of ten packed numbers."""
-    return Measurement(
-        t, y[0:3].copy(), float(y[3]), float(y[4]), y[5:7].copy(), float(y[7]), float(y[8]), float(y[9])
-    )
+    return Measurement(t, y[0:3].copy(), float(y[3]), float(y[4]), y[5:7].copy(), float(y[7]), float(y[8]), float(y[9]))
 
 
 @runtime_checkable
