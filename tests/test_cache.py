@@ -428,3 +428,17 @@ def test_cli_command_with_a_broken_module_fails_loudly(
     err = capsys.readouterr().err
     assert err.startswith("kitempfc: error: the bench command is unavailable: importing kitempfc.experiments.bench")
     assert main(["list"]) == 0  # the other commands still work
+
+
+def test_the_optimisation_level_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    from kitempfc._build.codegen import CFLAGS, build_flags
+
+    monkeypatch.delenv("KITEMPFC_OPT", raising=False)
+    assert build_flags(("-I/x", "-O2", "lib.a")) == (CFLAGS, ("-I/x", "-O2", "lib.a"))
+    monkeypatch.setenv("KITEMPFC_OPT", "-O0")
+    before, after = build_flags(("-I/x", "-O2", "lib.a"))
+    assert before[0] == "-O0" and "-O1" not in before and "-fPIC" in before
+    assert after == ("-I/x", "lib.a")  # the libraries stay after the source
+    monkeypatch.setenv("KITEMPFC_OPT", "-O9")
+    with pytest.raises(ConfigurationError, match=r"KITEMPFC_OPT must be one of -O0, .*got '-O9'"):
+        build_flags()

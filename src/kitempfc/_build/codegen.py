@@ -25,6 +25,10 @@ conversion of a plain ``f(x)`` call from Python.
 
 Cache location: ``$KITEMPFC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/kitempfc``,
 else ``~/.cache/kitempfc``.
+
+Optimisation level: ``$KITEMPFC_OPT`` (``-O0`` ... ``-O3``, ``-Os``) replaces the ``-O`` flags of every
+build (:func:`build_flags`): the test suite builds at ``-O0``, about twice as fast to build, slower to
+run, with the same numbers (no fast-math; the flags are part of the cache key).
 """
 
 from __future__ import annotations
@@ -46,12 +50,40 @@ from numpy.typing import NDArray
 from ..errors import ConfigurationError, PerformanceWarning
 from .cache import cache_dir, obtain
 
-__all__ = ["BufferedFunction", "CompileReport", "cache_dir", "compile_functions", "compiler_status", "find_compiler"]
+__all__ = [
+    "BufferedFunction",
+    "CompileReport",
+    "build_flags",
+    "cache_dir",
+    "compile_functions",
+    "compiler_status",
+    "find_compiler",
+]
 
 CompileMode = Literal["auto", "always", "never"]
 COMPILE_MODES = ("auto", "always", "never")
 #: Flags used to build the shared objects.
 CFLAGS = ("-O1", "-fPIC", "-shared")
+
+
+#: The values ``$KITEMPFC_OPT`` may take.
+OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
+
+
+def build_flags(extra_flags: Sequence[str] = ()) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(before, after)``: the compiler flags of a build before the source file (:data:`CFLAGS`) and
+    after it (``extra_flags``: libraries last), the ``-O`` flags of both replaced by ``$KITEMPFC_OPT``
+    if it is set (one of :data:`OPT_LEVELS`)."""
+    level = os.environ.get("KITEMPFC_OPT", "")
+    if not level:
+        return CFLAGS, tuple(extra_flags)
+    if level not in OPT_LEVELS:
+        raise ConfigurationError(f"KITEMPFC_OPT must be one of {', '.join(OPT_LEVELS)} (or unset), got {level!r}")
+
+    def strip(flags: Sequence[str]) -> tuple[str, ...]:
+        return tuple(f for f in flags if f not in OPT_LEVELS)
+
+    return (level, *strip(CFLAGS)), strip(extra_flags)
 
 
 def find_compiler() -> str | None:
@@ -138,7 +170,8 @@ def _code_key(source: str, compiler: str, extra_flags: Sequence[str], name: str)
     h.update(name.encode() + b"\0")
     h.update(source.encode())
     h.update(compiler.encode())
-    h.update(" ".join((*CFLAGS, *extra_flags)).encode())
+    before, after = build_flags(extra_flags)
+    h.update(" ".join((*before, *after)).encode())
     h.update(ca.CasadiMeta.version().encode())
     return h.hexdigest()[:20]
 
@@ -199,11 +232,13 @@ def compile_functions(
     key = _code_key(source, compiler, extra_flags, name)
     root = directory if directory is not None else cache_dir()
 
+    before, after = build_flags(extra_flags)
+
     def build(so_path: Path) -> None:
         c_path = so_path.with_suffix(".c")
         c_path.write_text(source)
         proc = subprocess.run(
-            [compiler, *CFLAGS, str(c_path), "-o", str(so_path), *extra_flags, "-lm"],
+            [compiler, *before, str(c_path), "-o", str(so_path), *after, "-lm"],
             capture_output=True,
             text=True,
             timeout=300,
