@@ -118,8 +118,10 @@ def test_identifies_a_kite_written_here_and_flies_it(slip_log: FsPath, tmp_path:
     assert main(["identify-model", str(slip_log), "--out", str(out), "--windows", "80"]) == 0
     ident = IdentifiedModel.from_json(out.read_text())
     assert ident.dead_time == pytest.approx(0.6)  # the kite's dead time, in whole log steps
-    # the rate the actual steering reached in the log: at most the kite's limit (the log's controller asked less)
-    assert 0.2 < ident.model.rate_max <= 0.4 * 1.02
+    # the log's controller planned within the V3's 0.26 /s and +-0.35, inside this kite's 0.4 /s and +-1:
+    # the log shows neither bound: the starting model's are kept, or what the log reached if more
+    assert 0.26 <= ident.model.rate_max <= 0.4 * 1.02
+    assert ident.model.delta_max == pytest.approx(0.35)
     assert ident.scores["position_error_mrad"] < ident.scores["position_error_start_mrad"]
     assert ident.model.turn_gain == pytest.approx(0.15, rel=0.25)
     truth = DynamicSteeringModel(turn_gain=0.15, speed_length=40.0, gravity_speed_gain=0.9, time_constant=0.15)
@@ -141,3 +143,32 @@ def test_identifies_the_point_mass_from_its_log(tmp_path: FsPath) -> None:
     assert ident.glide_ratio == pytest.approx(4.19, rel=0.25)
     cfg = ident.config(k.MPFCConfig(horizon=10, dt=0.2))
     assert cfg.model is ident.model and cfg.input_delay == pytest.approx(1.0)
+
+
+def test_actuator_bounds_only_where_the_log_shows_them() -> None:
+    from kitempfc.experiments.identify_model import _actuator_bounds
+
+    t = np.arange(0.0, 60.0, 0.1)
+    wanted = 0.5 * np.sin(0.5 * t)  # asks for up to 0.5
+    sat = np.clip(wanted, -0.3, 0.3)  # an actuator of range 0.3, no delay
+
+    def log(actual: np.ndarray, wanted: np.ndarray = wanted) -> ControlLog:
+        n = t.size
+        return ControlLog(
+            t=t, q=np.tile([0.5, 0.0, 0.0], (n, 1)), L=np.full(n, 300.0), z=np.zeros(n),
+            wind=np.tile([10.0, 0.0], (n, 1)), kite_speed=np.full(n, 25.0), steering_set=wanted, steering=actual,
+        )  # fmt: skip
+
+    base = DynamicSteeringModel()
+    delta_max, rate_max = _actuator_bounds(log(sat), sat, 0, base)
+    assert delta_max == pytest.approx(0.3)  # saturated: the range it reached
+    assert rate_max == pytest.approx(base.rate_max)  # 0.25 /s asked, 0.26 /s assumed: no rate limit seen
+    slow = np.empty_like(wanted)  # a rate limit of 0.1 /s
+    x = 0.0
+    for i, w in enumerate(wanted):
+        slow[i] = x
+        x += float(np.clip(w - x, -0.01, 0.01))
+    delta_max, rate_max = _actuator_bounds(log(slow), slow, 0, base)
+    assert rate_max == pytest.approx(0.1, rel=0.02)
+    inside = 0.2 * np.sin(0.5 * t)
+    assert _actuator_bounds(log(inside, inside), inside, 0, base) == (base.delta_max, base.rate_max)

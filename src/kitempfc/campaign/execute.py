@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import ConfigurationError, KiteMPFCError, StateError
+from ..errors import ConfigurationError, KiteMPFCError, PathAssumptionError, StateError
 from ..sim.realistic import ControllerVariant, RealisticSetup, build_loop, controller_config, evaluated
 from ..sim.scenarios import get_scenario
 from ..sim.simulate import PLANT_OUTPUTS, Phase, SimulationResult, simulate
@@ -434,4 +434,7 @@ def prepare(spec: CampaignSpec, runs: tuple[PlannedRun, ...]) -> None:
         problem = (description.setup.controller, controller_config(description.setup))
         if problem not in problems:
             problems.add(problem)
-            assemble(description, spec.faults)
+            try:
+                assemble(description, spec.faults)
+            except PathAssumptionError:  # the controller refuses this set-up's path: its runs record it
+                continue

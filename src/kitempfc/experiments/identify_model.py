@@ -9,7 +9,9 @@ the command, the kite speed and the actual steering) or a phase of a cycle of th
 * **the input chain**: the dead time ``d`` of the set steering and the lag ``T_delta`` of the actual
   steering behind it, by a grid search of ``d`` (the log's steps) and ``T_delta`` (0.05 s steps) on the
   RMS error of the lagged, delayed set steering against the actual one; the range ``delta_max`` and the
-  rate limit as the 99.9th percentiles of ``|delta|`` and ``|d delta / dt|``;
+  rate limit as the largest ``|delta|`` and the 99.9th percentile of ``|d delta / dt|`` where the log
+  shows them (the delayed set steering asked for more in at least 1 % of the samples), else those of
+  the starting model (a controller that stayed inside the bounds does not reveal them);
 * **the turn and speed laws** of :class:`~kitempfc.ocp.dynamic_steering.DynamicSteeringModel`
   (``c_1, c_0, c_2, ell, k_g, k_t``, and the glide ratio ``E`` unless it is given) by least squares on
   the error of 1 s predictions of the position and course from the logged states, driven by the logged
@@ -269,6 +271,26 @@ def _input_chain(log: ControlLog, max_dead_time: float = 2.0) -> tuple[int, floa
     return best
 
 
+#: Share of the samples in which the delayed set steering must exceed what the actual steering reached
+#: for the log to show a bound (a saturation or a rate limit).
+_BOUND_SHARE = 0.01
+
+
+def _actuator_bounds(log: ControlLog, steer: FloatArray, d: int, base: DynamicSteeringModel) -> tuple[float, float]:
+    """``(delta_max, rate_max)`` the log shows: the largest actual steering [-] and its rate [1/s] where the
+    set steering, delayed, asked for more in at least 1 % of the samples; otherwise (a log whose
+    controller stayed inside the bounds) ``base``'s, but at least what the log reached."""
+    dt = log.dt
+    wanted = _lagged(log.steering_set, dt, d, 0.0)
+    reached = float(np.max(np.abs(steer)))
+    saturated = np.mean(np.abs(wanted) > 1.05 * reached) >= _BOUND_SHARE
+    delta_max = min(max(reached if saturated else max(base.delta_max, reached), 0.01), 1.0)
+    rate = float(np.percentile(np.abs(np.diff(steer)) / dt, 99.9))
+    limited = np.mean(np.abs(np.diff(wanted)) / dt > 1.1 * rate) >= _BOUND_SHARE
+    rate_max = max(rate if limited else max(base.rate_max, rate), 1e-3)
+    return float(delta_max), float(rate_max)
+
+
 def _predict(log: ControlLog, steer: FloatArray, k0: int, n: int, p: FloatArray) -> tuple[FloatArray, float]:
     """The model's state after ``n`` steps from the logged state at ``k0`` and its course."""
     c1, c0, c2, ell, kg, kt, E = p
@@ -370,14 +392,13 @@ def identify_model(
     fit = least_squares(res, p0[free], x_scale=_SCALE[free], bounds=(_LOW[free], _HIGH[free]), max_nfev=200, xtol=1e-6)
     p = p0.copy()
     p[free] = fit.x
-    abs_delta = np.abs(log.steering[np.isfinite(log.steering)]) if np.isfinite(log.steering).any() else np.abs(steer)
-    rate = np.abs(np.diff(steer)) / dt
+    delta_max, rate_max = _actuator_bounds(log, steer, d, base)
     model = dataclasses.replace(
         base,
         **{f: float(x) for f, x in zip(FITTED, p[:6], strict=True)},
         time_constant=max(T, 0.01),
-        delta_max=float(min(max(np.percentile(abs_delta, 99.9), 0.01), 1.0)),
-        rate_max=float(max(np.percentile(rate, 99.9), 1e-3)),
+        delta_max=delta_max,
+        rate_max=rate_max,
     )
     scores = {
         "position_error_start_mrad": _position_rms(r0),

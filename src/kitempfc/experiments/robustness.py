@@ -240,7 +240,9 @@ _RUN_METRICS = (
 )
 _COUNTS = frozenset({"crashed", "converged", "bad_commands", "aliasing", "stalled", "failures", "fallbacks"})
 #: Columns of the per-run table ``robustness_runs.csv``.
-RUN_COLUMNS = ("cell", "factor", "value", "seed", *(c for c, _ in _RUN_METRICS), "error", "wall")
+RUN_COLUMNS = ("cell", "factor", "value", "seed", "refused", *(c for c, _ in _RUN_METRICS), "error", "wall")
+#: How the error of a run whose controller refused the path begins.
+REFUSED = "PathAssumptionError"
 
 
 def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -248,7 +250,9 @@ def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[
 
     A run is matched to every cell whose set-up it flew. A run that ended early (the plant left Q,
     or the loop refused a state and the run was recorded as failed) is a crash: ``crashed = 1``,
-    ``converged = 0`` and its error; the other columns are empty.
+    ``converged = 0`` and its error; the other columns are empty. A run whose controller refused the
+    set-up's path before flight (:class:`~kitempfc.errors.PathAssumptionError`) is ``refused = 1``
+    instead, not a crash.
     """
     planned = plan_runs(spec)
     of_setup: dict[RealisticSetup, list[int]] = {}
@@ -263,13 +267,15 @@ def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[
         for i in of_setup.get(setup.replace(seed=0), []):
             row: dict[str, Any] = {"cell": i, "factor": cell_list[i].factor, "value": cell_list[i].value}
             row["seed"] = setup.seed
-            if r["status"] == "failed" or r["error"]:
+            if str(r["error"]).startswith(REFUSED):
+                row.update(refused=1, crashed=0, converged=0, error=r["error"], wall=r["wall_time"])
+            elif r["status"] == "failed" or r["error"]:
                 row.update(crashed=1, converged=0, error=r["error"], wall=r["wall_time"])
             else:
                 for column, metric in _RUN_METRICS:
                     x = float(r[f"m_{metric}"])
                     row[column] = int(x) if column in _COUNTS else 1e3 * x if column.startswith("solve_") else x
-                row.update(error="", wall=r["wall_time"])
+                row.update(refused=0, error="", wall=r["wall_time"])
             out.append(row)
     out.sort(key=lambda x: (x["cell"], x["seed"]))
     return out
@@ -289,6 +295,7 @@ CELL_COLUMNS = (
     "max_dist_m",
     "rms_dist_t20_rad",
     "rms_dist_t20_p90_rad",
+    "refused",
     "crashes",
     "bad_commands",
     "aliasing",
@@ -327,6 +334,7 @@ def summarize(cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list
                 "max_dist_m": _median(mine, "max_dist_m"),
                 "rms_dist_t20_rad": _median(mine, "rms_dist_t20"),
                 "rms_dist_t20_p90_rad": _median(mine, "rms_dist_t20", 90.0),
+                "refused": sum(int(r.get("refused", 0)) for r in mine),
                 "crashes": sum(int(r.get("crashed", 0)) for r in mine),
                 "bad_commands": sum(int(r.get("bad_commands", 0)) for r in mine),
                 "aliasing": sum(int(r.get("aliasing", 0)) for r in mine),
