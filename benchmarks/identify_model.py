@@ -19,6 +19,8 @@ import importlib.util
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 import kitempfc as k
 from kitempfc.experiments.identify_model import ControlLog, identify_model
 from kitempfc.ocp.dynamic_steering import DynamicSteeringModel
@@ -60,13 +62,27 @@ def main() -> None:
             csv = Path(tmp) / "log.csv"
             log.write_csv(csv)
             ident = identify_model(ControlLog.from_csv(csv), windows=windows)
-        flown = t._rms(t._fly(make(), ident.model, ident.glide_ratio, ident.dead_time, fly_s))
-        true = t._rms(t._fly(make(), true_model, true_E, true_dead, fly_s))
-        nominal = t._rms(t._fly(make(), DynamicSteeringModel(), 4.19, 1.0, fly_s))
+
+        def rms(cfg: k.MPFCConfig, E: float, make=make) -> str:
+            ctrl = k.MPFController(t.PATH, k.KiteParameters(glide_ratio=E, tether_length=300.0), cfg)
+            q0 = t.PATH.reference(t.TAU0) + np.array([0.02, 0.0, 0.0])
+            phases = [k.Phase("fly", t.PATH, fly_s, 1.0)]
+            try:
+                res = k.simulate(ctrl, q0, phases, wind=k.ConstantWind(10.0), plant=make(), dt=0.1, tau0=t.TAU0)
+            except k.StateError as exc:  # the kite left Q
+                return f"crash ({str(exc).split(' (')[0].split('at ')[-1]})"
+            return f"{t._rms(res):.3e}"
+
+        base = k.MPFCConfig(horizon=10, dt=0.2, terminal_decrease=False, terminal_progress=False)
+        flown = rms(ident.config(base), ident.glide_ratio)
+        true = rms(base.replace(model=true_model, input_delay=true_dead), true_E)
+        nominal = rms(base.replace(model=DynamicSteeringModel(), input_delay=1.0), 4.19)
+        ratio = f"{float(flown) / float(true):.2f}" if "crash" not in flown + true else "-"
         print(
-            f"| {name} | {ident.dead_time:g} | {ident.model.turn_gain:.4f} | {ident.glide_ratio:.3g} | {flown:.3e} "
-            f"| {true:.3e} | {nominal:.3e} | {flown / true:.2f} |"
+            f"| {name} | {ident.dead_time:g} | {ident.model.turn_gain:.4f} | {ident.glide_ratio:.3g} | {flown} "
+            f"| {true} | {nominal} | {ratio} |"
         )
+        print(f"<!-- {name}: {ident.model}, rk4_steps {ident.config(base).rk4_steps} -->")
 
 
 if __name__ == "__main__":

@@ -143,6 +143,10 @@ def test_identifies_the_point_mass_from_its_log(tmp_path: FsPath) -> None:
     assert ident.glide_ratio == pytest.approx(4.19, rel=0.25)
     cfg = ident.config(k.MPFCConfig(horizon=10, dt=0.2))
     assert cfg.model is ident.model and cfg.input_delay == pytest.approx(1.0)
+    # the lag of the lag-free, rate-limited actuator is short: enough RK4 steps to resolve it
+    assert cfg.rk4_steps == math.ceil(0.2 / (2 * ident.model.time_constant) - 1e-9)
+    with pytest.raises(ConfigurationError, match=r"T_delta = 0.05 s is shorter than half the integrator step"):
+        k.MPFCConfig(dt=0.2, model=DynamicSteeringModel(time_constant=0.05))
 
 
 def test_actuator_bounds_only_where_the_log_shows_them() -> None:

@@ -198,6 +198,7 @@ class MPFCConfig:
                 f"model must be a kitempfc PredictionModel (HeadingRateModel(), SteeringModel(...)), "
                 f"got {self.model!r} ({type(self.model).__name__})"
             )
+        self.model.check_config(self)
 
     def _checked_delay(self) -> float:
         """``input_delay`` [s] as a float: ``d * dt`` for a whole ``d`` with ``0 <= d <= horizon``."""

@@ -345,6 +345,19 @@ class DynamicSteeringModel(PredictionModel):
         delta[~(u > np.abs(w_perp))] = np.nan
         return g.tau, delta
 
+    def check_config(self, config: MPFCConfig) -> None:
+        """The lag ``T_delta`` at least half the RK4 step ``dt / rk4_steps``: a shorter lag makes the
+        discretised steering oscillate or diverge (RK4 is stable on ``x' = -x/T`` up to ``h/T = 2.79``),
+        and the plan with it."""
+        step = config.dt / config.rk4_steps
+        if self.time_constant < 0.5 * step:
+            need = math.ceil(config.dt / (2.0 * self.time_constant))
+            raise ConfigurationError(
+                f"time_constant T_delta = {self.time_constant:g} s is shorter than half the integrator step "
+                f"dt / rk4_steps = {step:g} s: the prediction would not resolve the steering's lag; "
+                f"use rk4_steps >= {need} or T_delta >= {0.5 * step:g} s"
+            )
+
     def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
         """Assumption 4 with the turn authority of the steering: ``|delta| <= delta_max`` along the path.
 

@@ -232,6 +232,11 @@ class PredictionModel(abc.ABC):
         the model's states of ``X`` in place."""
         return np.diff(X[:, 2]) / dt
 
+    def check_config(self, config: MPFCConfig) -> None:
+        """Check that ``config`` can carry the model (e.g. its integrator resolves the model's time
+        constants); raises :class:`~kitempfc.errors.ConfigurationError` if not. The default accepts any."""
+        return None
+
     def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
         """Check that the model can fly ``path`` in its wind (Assumption 4 with the model's turn authority).
 
