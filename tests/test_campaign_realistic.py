@@ -288,7 +288,7 @@ def test_realistic_runs_with_faults_and_series(tmp_path: FsPath) -> None:
 
 @pytest.mark.slow
 def test_a_dynamic_steering_cell_flies_as_run_setup_does(tmp_path: FsPath) -> None:
-    # the campaign flies the whole set-up: in weak wind its winch stands still as run_setup's does
+    # the campaign flies the whole set-up: in weak wind its winch stops reeling out as run_setup's does
     chosen = [c for c in cells(6.0, ("wind",), ("dynamic",)) if c.value == "6 m/s"]
     spec = robustness_spec(chosen, 1)
     run_campaign(spec, tmp_path / "c", workers=1)

@@ -52,6 +52,11 @@ def test_v3_parameters_from_the_data_set() -> None:
     assert p.coefficients(-1.0) == (p.cl_depowered, p.cd_depowered)
     assert p.coefficients(0.5) == (p.cl_powered, p.cd_powered)
     assert PointMassParameters(depower=DepowerRule.POWERED).coefficients(-1.0) == (p.cl_powered, p.cd_powered)
+    slow = PointMassParameters(depower_reel_rate=1.5)  # a slow reel-in flies powered, the pumping's depowers
+    assert slow.coefficients(-1.0) == (p.cl_powered, p.cd_powered)
+    assert slow.coefficients(-2.0) == (p.cl_depowered, p.cd_depowered)
+    with pytest.raises(ConfigurationError, match="depower_reel_rate"):
+        PointMassParameters(depower_reel_rate=-1.0)
 
 
 @pytest.mark.parametrize(

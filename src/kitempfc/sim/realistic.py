@@ -58,6 +58,7 @@ from .realistic_setup import (
     ANEMOMETER_HEIGHT,
     CONTROLLER_DT,
     CONTROLLER_HORIZON,
+    DEPOWER_REEL_RATE,
     DESIGN_WIND,
     HEADING_RATE_SETUP,
     PATH_A,
@@ -71,6 +72,8 @@ from .realistic_setup import (
     U_GAMMA_MAX,
     WINCH_FULL,
     WINCH_LOW,
+    WINCH_MIN_TETHER,
+    WINCH_REEL_IN,
     ControllerVariant,
     Loops,
     PlantKind,
@@ -232,7 +235,7 @@ def _plant(setup: RealisticSetup, kite: KiteParameters) -> tuple[KitePlant, Actu
         law = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, V3_TURN_LAW.gravity, V3_TURN_LAW.delay_s)
         smap = None if steered else SteeringMap(law, STEERING_LIMIT)
         return SteeringKitePlant(params, steering_map=smap), IdealActuator()
-    pm = PointMassParameters(actuator=act)
+    pm = PointMassParameters(actuator=act, depower_reel_rate=DEPOWER_REEL_RATE)
     # the point mass yaws its wing by the law without gravity (gravity acts through the forces)
     yaw = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, 0.0, 0.0)
     smap = None if steered else SteeringMap(yaw, STEERING_LIMIT)
@@ -273,10 +276,13 @@ def dynamic_estimator_config(setup: RealisticSetup, kite: KiteParameters, config
 
 
 def _winch(setup: RealisticSetup) -> Winch:
-    """The dynamic steering set-up reels out slower in weak wind (:class:`WindAdaptiveWinch`); the others
+    """The dynamic steering set-up reels out slower in weak wind and reels in, powered, in weaker wind
+    (:class:`WindAdaptiveWinch`); the others
     keep the schedule."""
     if setup.controller is ControllerVariant.DYNAMIC_STEERING:
-        return WindAdaptiveWinch(low=WINCH_LOW, full=WINCH_FULL)
+        return WindAdaptiveWinch(
+            low=WINCH_LOW, full=WINCH_FULL, reel_in=WINCH_REEL_IN, min_tether_length=WINCH_MIN_TETHER
+        )
     return ScheduledWinch()
 
 

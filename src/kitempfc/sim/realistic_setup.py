@@ -24,6 +24,7 @@ __all__ = [
     "ANEMOMETER_HEIGHT",
     "CONTROLLER_DT",
     "CONTROLLER_HORIZON",
+    "DEPOWER_REEL_RATE",
     "DESIGN_WIND",
     "HEADING_RATE_SETUP",
     "PATH_A",
@@ -38,6 +39,8 @@ __all__ = [
     "U_GAMMA_MAX",
     "WINCH_FULL",
     "WINCH_LOW",
+    "WINCH_MIN_TETHER",
+    "WINCH_REEL_IN",
     "ControllerVariant",
     "Loops",
     "PlantKind",
@@ -75,6 +78,12 @@ START_OFFSET = 0.05
 #: Estimated wind speeds [m/s] between which the dynamic steering set-up's winch goes from standing
 #: still to the scheduled reel-out speed (:class:`~kitempfc.sim.winch.WindAdaptiveWinch`).
 WINCH_LOW, WINCH_FULL = 7.5, 10.0
+#: Largest reel-in speed [m/s] of that winch in weak wind (reached at an estimated 5 m/s), and the
+#: tether length [m] it does not reel in below: the kite stays powered and in the air.
+WINCH_REEL_IN, WINCH_MIN_TETHER = 1.0, 150.0
+#: Reel-in speed [m/s] beyond which the point-mass V3 is depowered: the pumping cycle's reel-in
+#: (2 m/s) is, the weak-wind reel-in of the winch is not.
+DEPOWER_REEL_RATE = 1.5
 
 
 class PlantKind(enum.Enum):

@@ -6,13 +6,16 @@ turns it into the reel rate the plant, the sensor and the estimator see:
 * :class:`ScheduledWinch` (the default) is the speed-controlled winch of the paper: the schedule.
 * :class:`WindAdaptiveWinch` is a supervisor as real pumping systems have one: in a reel-out phase it
   scales the scheduled reel-out speed with the wind the estimator reports, down to standing still in
-  weak wind (the kite then keeps its airspeed instead of paying it out as tether speed); reel-in
-  phases keep their schedule.
+  weak wind (the kite then keeps its airspeed instead of paying it out as tether speed) and, in
+  weaker wind still, to reeling in at up to ``reel_in`` (the tether speed adds to the apparent wind
+  and keeps the kite in the air), down to the tether length ``min_tether_length``; reel-in phases
+  keep their schedule.
 
 .. math::
 
-   z = z_{sched}\,\mathrm{clip}\!\left(\frac{\bar w - w_{low}}{w_{full} - w_{low}}, 0, 1\right)
-   \quad (z_{sched} > 0),\qquad
+   z = z_{sched}\,\mathrm{clip}(s, 0, 1)\ (s \ge 0),\quad
+   z = z_{in}\max(s, -1)\ (s < 0,\ L > L_{min}),\quad
+   s = \frac{\bar w - w_{low}}{w_{full} - w_{low}}\quad (z_{sched} > 0),\qquad
    \dot{\bar w} = (|w_{est}| - \bar w)/T,
 
 with :math:`\bar w` the estimated wind speed low-passed with the time constant ``T``.
@@ -55,11 +58,18 @@ class WindAdaptiveWinch:
         Estimated wind speed [m/s] (> ``low``) from which the scheduled reel-out speed is reeled.
     time_constant : float
         Time constant ``T`` [s] (>= 0) of the low pass of the estimated wind speed (0: none).
+    reel_in : float
+        Largest reel-in speed ``z_in`` [m/s] (>= 0) of a reel-out phase in wind below ``low``, reached
+        ``full - low`` below ``low`` (0: stand still). Default 0.
+    min_tether_length : float
+        Tether length ``L_min`` [m] (>= 0) below which it does not reel in. Default 0.
     """
 
     low: float = 8.0
     full: float = 10.0
     time_constant: float = 5.0
+    reel_in: float = 0.0
+    min_tether_length: float = 0.0
     _run: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -70,6 +80,9 @@ class WindAdaptiveWinch:
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "full", full)
         object.__setattr__(self, "time_constant", v.nonnegative("winch time_constant", self.time_constant, unit="s"))
+        object.__setattr__(self, "reel_in", v.nonnegative("winch reel_in", self.reel_in, unit="m/s"))
+        length = v.nonnegative("winch min_tether_length", self.min_tether_length, unit="m")
+        object.__setattr__(self, "min_tether_length", length)
         self.reset()
 
     def reset(self) -> None:
@@ -98,4 +111,9 @@ class WindAdaptiveWinch:
         if scheduled <= 0.0 or math.isnan(run["w"]):
             return scheduled
         share = (run["w"] - self.low) / (self.full - self.low)
-        return scheduled * min(max(share, 0.0), 1.0)
+        if share >= 0.0:
+            return scheduled * min(share, 1.0)
+        long_enough = estimate is not None and self.min_tether_length < estimate.L  # False for a NaN length
+        if self.reel_in == 0.0 or not long_enough:
+            return 0.0
+        return self.reel_in * max(share, -1.0)

@@ -91,8 +91,8 @@ _NP = 14  # entries of the parameter vector of the compiled step
 class DepowerRule(enum.Enum):
     """When the depowered aerodynamic coefficients apply."""
 
-    #: depowered while the tether is reeled in (z < 0), powered otherwise
-    REEL_RATE = "depowered while reeling in (z < 0)"
+    #: depowered while the tether is reeled in faster than ``depower_reel_rate`` (z < -depower_reel_rate)
+    REEL_RATE = "depowered while reeling in (z < -depower_reel_rate)"
     #: always powered
     POWERED = "always powered"
 
@@ -120,6 +120,9 @@ class PointMassParameters:
     gravity : float
         :math:`g` [m/s^2] (>= 0).
     depower : DepowerRule
+    depower_reel_rate : float
+        Reel-in speed [m/s] (>= 0) beyond which :attr:`DepowerRule.REEL_RATE` depowers the wing: a
+        slower reel-in (a winch keeping the kite in the air in a lull) flies powered. Default 0.
     steering_loss : float
         :math:`k_E` [-] of :math:`C_D(\delta) = C_D/(1 - k_E|\delta|)`, with :math:`k_E\delta_\max < 1`. Default 0.
     side_force : float
@@ -144,6 +147,7 @@ class PointMassParameters:
     air_density: float = V3_AIR_DENSITY
     gravity: float = G0
     depower: DepowerRule = DepowerRule.REEL_RATE
+    depower_reel_rate: float = 0.0
     steering_loss: float = 0.0
     side_force: float = 1.0
     turn: TurnLaw = V3_TURN_LAW
@@ -164,6 +168,7 @@ class PointMassParameters:
         v.nonnegative("gravity", self.gravity, unit="m/s^2")
         if not isinstance(self.depower, DepowerRule):
             raise ConfigurationError(f"depower must be a DepowerRule, got {self.depower!r}")
+        v.nonnegative("depower_reel_rate", self.depower_reel_rate, unit="m/s")
         k = v.nonnegative("steering_loss k_E", self.steering_loss)
         v.nonnegative("side_force C_Y", self.side_force)
         if not isinstance(self.turn, TurnLaw):
@@ -178,7 +183,7 @@ class PointMassParameters:
 
     def coefficients(self, reel_rate: float) -> tuple[float, float]:
         """``(C_L, C_D)`` of the wing at reel rate ``reel_rate`` [m/s] under :attr:`depower`."""
-        if self.depower is DepowerRule.REEL_RATE and reel_rate < 0:
+        if self.depower is DepowerRule.REEL_RATE and reel_rate < -self.depower_reel_rate:
             return self.cl_depowered, self.cd_depowered
         return self.cl_powered, self.cd_powered
 
