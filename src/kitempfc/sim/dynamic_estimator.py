@@ -92,7 +92,8 @@ class DynamicEstimatorConfig:
     initial_sigmas : tuple of 6 float
         Initial standard deviations of the state (> 0), for the entries not started from a measurement.
     direction_time_constant : float
-        Time constant [s] of the low pass of the anemometer's direction (>= 0; 0: the latest).
+        Time constant [s] of the low pass of the anemometer's direction (>= 0; 0: the latest), started
+        at ``initial_wind_direction``: one gusty reading at the start does not set the direction.
     substeps : int
         RK4 sub-steps per sample (>= 1).
     q_margin : float
@@ -261,6 +262,7 @@ class DynamicKalmanEstimator:
                 "L": cfg.tether_length,
                 "z": 0.0,
                 "resets": 0,
+                "speed_seen": False,
                 "update": FilterUpdate(math.nan, (), np.zeros(0), np.zeros((0, 0)), math.nan),
             },
         )
@@ -317,7 +319,7 @@ class DynamicKalmanEstimator:
             return
         unit = wind / norm
         tc = self.config.direction_time_constant
-        if not run["dir_seen"] or tc == 0.0:
+        if tc == 0.0:
             d = unit
         else:
             alpha = self.config.dt / (tc + self.config.dt)
@@ -395,8 +397,11 @@ class DynamicKalmanEstimator:
             run["L"] = m.L
         if math.isfinite(m.z):
             run["z"] = m.z
-        if kf is None or not self._healthy(kf):
-            if kf is not None:
+        first_speed = math.isfinite(m.kite_speed) and math.isfinite(m.q[2]) and not run["speed_seen"]
+        if kf is None or not self._healthy(kf) or first_speed:
+            # started (or restarted) at the measurement; also at the first kite speed when the filter
+            # had to start without one: its air-relative speed then came from the wind guess alone
+            if kf is not None and not first_speed:
                 run["resets"] += 1
             kf = self._start(m, None if kf is None else _finite_or_none(kf.x))
             run["kf"] = kf
@@ -407,6 +412,7 @@ class DynamicKalmanEstimator:
                 run["resets"] += 1
                 kf = self._start(m, _finite_or_none(kf.x_prior))
                 run["kf"] = kf
+        run["speed_seen"] = run["speed_seen"] or math.isfinite(m.kite_speed)
         return self._estimate(kf.x)
 
     def _estimate(self, x: NDArray[np.float64]) -> Estimate:
