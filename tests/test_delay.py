@@ -13,8 +13,8 @@ from kitempfc.system.model import wrap_angle
 SCENARIO = k.get_scenario("nominal")
 
 
-def _controller(config: k.MPFCConfig) -> k.MPFController:
-    return k.MPFController(SCENARIO.phases[0].path, SCENARIO.kite, config, solver=SCENARIO.solver)
+def _controller(config: k.MPFCConfig, solver: k.SQPOptions = SCENARIO.solver) -> k.MPFController:
+    return k.MPFController(SCENARIO.phases[0].path, SCENARIO.kite, config, solver=solver)
 
 
 class ExactModelPlant:
@@ -40,8 +40,8 @@ class ExactModelPlant:
         return PlantState(self._q.copy(), self._L)
 
 
-def _run(config: k.MPFCConfig, samples: int, duration: float = 30.0, **kw):
-    ctrl = _controller(config)
+def _run(config: k.MPFCConfig, samples: int, duration: float = 30.0, solver: k.SQPOptions = SCENARIO.solver, **kw):
+    ctrl = _controller(config, solver)
     steps: list[k.StepResult] = []
     res = k.simulate(
         ctrl,
@@ -132,7 +132,9 @@ def test_one_sample_delay_closed_loop():
 )
 def test_one_second_dead_time_closed_loop(horizon, dt, converge, rms):
     cfg = SCENARIO.config.replace(horizon=horizon, dt=dt, input_delay=1.0)
-    res, _ = _run(cfg, cfg.delay_samples)
+    # N = 20 without the compiled C loop (its Python loop takes the same iterates): half the build
+    solver = SCENARIO.solver.replace(c_loop=False) if horizon == 20 else SCENARIO.solver
+    res, _ = _run(cfg, cfg.delay_samples, solver=solver)
     m = k.compute_metrics(res)
     assert cfg.delay_samples == round(1.0 / dt)
     assert m.failures == 0 and not m.flagged
