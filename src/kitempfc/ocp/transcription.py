@@ -328,9 +328,9 @@ class OCP:
         if lay.tau_bound is not None:
             p[lay.tau_bound] = tau_bound
         if lay.model:
-            values = self.config.model.parameter_defaults()
-            if model:
-                values.update(model)
+            values = model if model is not None and lay.model.keys() <= model.keys() else None
+            if values is None:  # the model's defaults for the names not given
+                values = {**self.config.model.parameter_defaults(), **(model or {})}
             for name, i in lay.model.items():
                 p[i] = values[name]
         p[lay.x0] = x0

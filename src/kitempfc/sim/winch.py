@@ -24,8 +24,7 @@ with :math:`\bar w` the estimated wind speed low-passed with the time constant `
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 from .. import _validate as v
 from ..errors import ConfigurationError
@@ -46,9 +45,11 @@ class ScheduledWinch:
         return scheduled
 
 
-@dataclass(frozen=True)
 class WindAdaptiveWinch:
     """Reel-out speed scaled with the estimated wind (see the module docstring).
+
+    The settings are fixed at construction (read-only attributes); the low-passed wind is the
+    winch's state between :meth:`reset` calls.
 
     Parameters
     ----------
@@ -65,55 +66,83 @@ class WindAdaptiveWinch:
         Tether length ``L_min`` [m] (>= 0) below which it does not reel in. Default 0.
     """
 
-    low: float = 8.0
-    full: float = 10.0
-    time_constant: float = 5.0
-    reel_in: float = 0.0
-    min_tether_length: float = 0.0
-    _run: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+    __slots__ = ("_full", "_low", "_min_tether_length", "_reel_in", "_t", "_time_constant", "_w")
 
-    def __post_init__(self) -> None:
-        low = v.nonnegative("winch low", self.low, unit="m/s")
-        full = v.finite("winch full", self.full, unit="m/s")
-        if not full > low:
-            raise ConfigurationError(f"winch full must be > low = {low:g} m/s, got {self.full!r}")
-        object.__setattr__(self, "low", low)
-        object.__setattr__(self, "full", full)
-        object.__setattr__(self, "time_constant", v.nonnegative("winch time_constant", self.time_constant, unit="s"))
-        object.__setattr__(self, "reel_in", v.nonnegative("winch reel_in", self.reel_in, unit="m/s"))
-        length = v.nonnegative("winch min_tether_length", self.min_tether_length, unit="m")
-        object.__setattr__(self, "min_tether_length", length)
+    def __init__(
+        self,
+        low: float = 8.0,
+        full: float = 10.0,
+        time_constant: float = 5.0,
+        reel_in: float = 0.0,
+        min_tether_length: float = 0.0,
+    ) -> None:
+        self._low = v.nonnegative("winch low", low, unit="m/s")
+        self._full = v.finite("winch full", full, unit="m/s")
+        if not self._full > self._low:
+            raise ConfigurationError(f"winch full must be > low = {self._low:g} m/s, got {full!r}")
+        self._time_constant = v.nonnegative("winch time_constant", time_constant, unit="s")
+        self._reel_in = v.nonnegative("winch reel_in", reel_in, unit="m/s")
+        self._min_tether_length = v.nonnegative("winch min_tether_length", min_tether_length, unit="m")
         self.reset()
+
+    @property
+    def low(self) -> float:
+        """Wind [m/s] at and below which reel-out stops."""
+        return self._low
+
+    @property
+    def full(self) -> float:
+        """Wind [m/s] from which the scheduled reel-out is reeled."""
+        return self._full
+
+    @property
+    def time_constant(self) -> float:
+        """Low-pass time constant [s]."""
+        return self._time_constant
+
+    @property
+    def reel_in(self) -> float:
+        """Largest weak-wind reel-in speed [m/s]."""
+        return self._reel_in
+
+    @property
+    def min_tether_length(self) -> float:
+        """Shortest tether [m] reeled to."""
+        return self._min_tether_length
+
+    def __repr__(self) -> str:
+        return (
+            f"WindAdaptiveWinch(low={self._low!r}, full={self._full!r}, time_constant={self._time_constant!r}, "
+            f"reel_in={self._reel_in!r}, min_tether_length={self._min_tether_length!r})"
+        )
 
     def reset(self) -> None:
         """Forget the filtered wind."""
-        self._run.clear()
-        self._run.update(w=math.nan, t=math.nan)
+        self._w = math.nan
+        self._t = math.nan
 
     @property
     def wind(self) -> float:
         """The low-passed estimated wind speed [m/s] (NaN before the first estimate)."""
-        return float(self._run["w"])
+        return self._w
 
     def reel_rate(self, t: float, scheduled: float, estimate: Estimate | None) -> float:
         """The reel rate [m/s] at ``t`` [s]: ``scheduled`` scaled in reel-out, unchanged otherwise."""
-        run = self._run
         if estimate is not None:
             w = math.hypot(float(estimate.wind[0]), float(estimate.wind[1]))
             if math.isfinite(w):
-                last, t_last = run["w"], run["t"]
-                if math.isnan(last) or self.time_constant == 0.0:
-                    run["w"] = w
-                elif t > t_last:
-                    alpha = -math.expm1(-(t - t_last) / self.time_constant)
-                    run["w"] = last + alpha * (w - last)
-                run["t"] = t
-        if scheduled <= 0.0 or math.isnan(run["w"]):
+                if math.isnan(self._w) or self._time_constant == 0.0:
+                    self._w = w
+                elif t > self._t:
+                    alpha = -math.expm1(-(t - self._t) / self._time_constant)
+                    self._w += alpha * (w - self._w)
+                self._t = t
+        if scheduled <= 0.0 or math.isnan(self._w):
             return scheduled
-        share = (run["w"] - self.low) / (self.full - self.low)
+        share = (self._w - self._low) / (self._full - self._low)
         if share >= 0.0:
             return scheduled * min(share, 1.0)
-        long_enough = estimate is not None and self.min_tether_length < estimate.L  # False for a NaN length
-        if self.reel_in == 0.0 or not long_enough:
+        long_enough = estimate is not None and self._min_tether_length < estimate.L  # False for a NaN length
+        if self._reel_in == 0.0 or not long_enough:
             return 0.0
-        return self.reel_in * max(share, -1.0)
+        return self._reel_in * max(share, -1.0)
