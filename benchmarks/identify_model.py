@@ -75,8 +75,8 @@ def main() -> None:
 
         base = k.MPFCConfig(horizon=10, dt=0.2, terminal_decrease=False, terminal_progress=False)
         flown = rms(ident.config(base), ident.glide_ratio)
-        true = rms(base.replace(model=true_model, input_delay=true_dead), true_E)
-        nominal = rms(base.replace(model=DynamicSteeringModel(), input_delay=1.0), 4.19)
+        true = rms(base.replace(model=true_model, dead_time=true_dead), true_E)
+        nominal = rms(base.replace(model=DynamicSteeringModel(), dead_time=1.0), 4.19)
         ratio = f"{float(flown) / float(true):.2f}" if "crash" not in flown + true else "-"
         print(
             f"| {name} | {ident.dead_time:g} | {ident.model.turn_gain:.4f} | {ident.glide_ratio:.3g} | {flown} "

@@ -3,7 +3,7 @@
     python benchmarks/plants.py            # cost per step, the massless limit, the closed loops (40 s each)
     python benchmarks/plants.py --quick    # fewer steps, 10 s closed loops
 
-The closed loops fly the MPFC (``MPFCConfig(input_delay=0.5, u_gamma_max=1.5)``: the dead time known; no
+The closed loops fly the MPFC (``MPFCConfig(dead_time=0.5, u_gamma_max=1.5)``: the dead time known; no
 delay for the kinematic kite, which has none) on a fitted-lemniscate path (h = 0.45, a = 0.15, b = 0.7 rad)
 at L = 200 m in 10 m/s of wind at the kite, from q0 = (0.5, 0, 1.6), on the kinematic kite (reference), the
 steered kinematic kite and the point-mass kite, with the identified actuator (dead time 0.5 s, rate limit
@@ -66,8 +66,8 @@ def fly(
 ) -> None:
     """Fly the MPFC (told the dead time ``delay`` [s]) on ``plant`` along the lemniscate ``shape`` and print a row."""
     kite = k.KiteParameters(glide_ratio=glide_ratio, tether_length=length)
-    path = fitted_lemniscate(*shape, kite=kite, wind=(WIND, 0.0), max_turn_rate=u_max, check_admissibility=False)
-    ctrl = k.MPFController(path, kite, k.MPFCConfig(input_delay=delay, u_gamma_max=u_max))
+    path = fitted_lemniscate(*shape, kite=kite, wind=(WIND, 0.0), u_gamma_max=u_max, check_admissibility=False)
+    ctrl = k.MPFController(path, kite, k.MPFCConfig(dead_time=delay, u_gamma_max=u_max))
     try:
         res = simulate(
             ctrl,

@@ -105,7 +105,7 @@ def latency(duration: float = 30.0) -> list[str]:
         "|---|---|---|---|",
     ]
     for d in (0.1, 0.2):
-        for label, cfg in (("default", k.MPFCConfig()), (f"MPFCConfig(input_delay={d})", k.MPFCConfig(input_delay=d))):
+        for label, cfg in (("default", k.MPFCConfig()), (f"MPFCConfig(dead_time={d})", k.MPFCConfig(dead_time=d))):
             sensor = SensorChain((Latency(d, Channel.Q),))
             res = k.simulate(
                 k.MPFController(path, config=cfg), (0.8, 0.0, 1.5), [k.Phase("fly", path, duration)], sensor=sensor

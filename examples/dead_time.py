@@ -3,7 +3,7 @@
 The nominal scenario (kinematic plant = prediction model, 30 s) flown through a
 :class:`~kitempfc.sim.components.DelayActuator` that delays ``u_gamma`` by a whole
 number of samples. *off*: the controller ignores the dead time; *on*: it is told it
-(``MPFCConfig.input_delay``) and plans from the state predicted for the time its
+(``MPFCConfig.dead_time``) and plans from the state predicted for the time its
 command takes effect. The last two rows fly the 1.0 s dead time with a horizon
 ``N * dt`` of 2 s instead of 1 s.
 
@@ -30,7 +30,7 @@ scenario = k.get_scenario("nominal")
 
 def run(delay: float, compensate: bool, horizon: int = 10, dt: float = 0.1) -> str:
     """One table row: the scenario with a dead time of ``delay`` [s]."""
-    config = scenario.config.replace(horizon=horizon, dt=dt, input_delay=delay if compensate else 0.0)
+    config = scenario.config.replace(horizon=horizon, dt=dt, dead_time=delay if compensate else 0.0)
     controller = k.MPFController(scenario.phases[0].path, scenario.kite, config, solver=scenario.solver)
     label = f"{delay:8.1f} {'on' if compensate else 'off':>5s} {horizon:4d} {dt:5.2f}"
     try:

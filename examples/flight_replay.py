@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     fit, test = ids[:n_fit], ids[n_fit:]
     model = sample_replay_model(flight, fit)
     limit = model.steering_limit
-    print(f"fit cycles {fit}, replayed {test}; dead time {model.turn.delay_s:g} s, steering range ±{limit:g}")
+    print(f"fit cycles {fit}, replayed {test}; dead time {model.turn.dead_time:g} s, steering range ±{limit:g}")
     lines = [",".join(COLUMNS)]
     print(
         f"{'cycle':>5s} {'sim med/p90/rms [mrad]':>24s} {'real med/p90/rms [mrad]':>24s} "

@@ -10,7 +10,7 @@ and the lag T of the plant:
 * ``mild``: 0.174 (-2 %), 0.0045, 0.25, T = 0.22 s;
 * ``5 %``: 0.170 (-4 %), 0.004, 0.25, T = 0.25 s.
 
-The controller: ``MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=SteeringModel(...))``
+The controller: ``MPFCConfig(horizon=10, dt=0.2, dead_time=1.0, model=SteeringModel(...))``
 (``--horizon``, ``--dt``)
 (the V3 values, ``bias_time_constant`` as in the column ``bias``), default SQP. The paper's
 lemniscate, wind 10 m/s, tether 200 m (at 100 m the path's upper turns need a steering of 0.376,
@@ -102,7 +102,7 @@ def row(
 ) -> str:
     path = k.lemniscate(h=math.pi / 6, a=0.2)
     model = SteeringModel(bias_time_constant=bias)
-    cfg = k.MPFCConfig(horizon=horizon, dt=dt, input_delay=delay, model=model)
+    cfg = k.MPFCConfig(horizon=horizon, dt=dt, dead_time=delay, model=model)
     ctrl = k.MPFController(path, k.KiteParameters(tether_length=tether_length), cfg)
     gains, tc = PLANTS[plant_name]
     plant = SmallSteeringPlant(ctrl.kite, delay_steps=round(1.0 / dt), gains=gains, time_constant=tc)

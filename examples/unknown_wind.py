@@ -13,7 +13,7 @@ deviation ``sigma`` [rad] on ``(theta, phi, gamma)``. The controller is given, p
 A second table flies plants whose glide ratio (4 or 6) is not the controller's E = 5 in
 10 m/s; the third varies the filter's process noise at 13 m/s; the fourth adds a dead time of
 0.2 s on the steering (``DelayActuator(2)``, compensated by the controller,
-``MPFCConfig(input_delay=0.2)``) at 13 m/s, with the filter told the dead time or not; the
+``MPFCConfig(dead_time=0.2)``) at 13 m/s, with the filter told the dead time or not; the
 fifth flies a plant whose turn rate follows the command with a first-order lag of 0.1 s
 (:class:`LaggedTurnKite`, simulator step 20 ms), a dynamic the filter's model lacks.
 
@@ -43,7 +43,7 @@ from kitempfc.system.plants import Plant
 
 path = k.lemniscate()
 controller = k.MPFController(path)
-delayed_controller = k.MPFController(path, config=k.MPFCConfig(input_delay=0.2))
+delayed_controller = k.MPFController(path, config=k.MPFCConfig(dead_time=0.2))
 q0 = (0.8, 0.0, 1.5)
 phases = [k.Phase("fly", path, 60.0)]
 T_SETTLED = 20.0  # [s] start of the window of the RMS columns
@@ -181,7 +181,7 @@ def main() -> None:
     for sigma in (0.0, 0.005):
         rows = [
             ("known", PassThroughEstimator()),
-            ("ekf, input_delay = 0.2", ekf(10.0, sigma, input_delay=0.2)),
+            ("ekf, dead_time = 0.2", ekf(10.0, sigma, dead_time=0.2)),
             ("ekf, not told", ekf(10.0, sigma)),
         ]
         for name, estimator in rows:

@@ -50,7 +50,7 @@ def test_identify_recovers_known_parameters(flight):
     assert res.law("speed_paper").test.r2 == pytest.approx(1.0)
     res = identify(_with_heading(flight, 0.2, 0.01, 0.25, 1.0), IdentifyConfig(bootstrap=5))
     t = res.law("turn_rate_set").params
-    assert t["delay_s"].value == pytest.approx(1.0, abs=0.11)  # Euler steps read by central differences: +dt/2
+    assert t["dead_time"].value == pytest.approx(1.0, abs=0.11)  # Euler steps read by central differences: +dt/2
     assert t["gain"].value == pytest.approx(0.2, rel=0.05)
     assert t["gravity"].value == pytest.approx(0.25, rel=0.1)
     assert res.law("turn_rate_set").test.r2 > 0.95
@@ -62,12 +62,12 @@ def test_identify_on_the_sample_is_reproducible_and_scored(flight):
     assert a.fit_cycles == (1,) and a.test_cycles == (2,)
     assert a.headline() == b.headline()
     head = a.headline()
-    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_delay_s"):
+    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_dead_time"):
         lo, hi = head[key]["interval"]
         assert lo <= hi and math.isfinite(head[key]["value"])
     actual = a.law("turn_rate_actual")
     assert actual.test.r2 > 0.8 and 0.1 < actual.params["gain"].value < 0.3
-    assert 0.5 <= a.law("turn_rate_set").params["delay_s"].value <= 1.5
+    assert 0.5 <= a.law("turn_rate_set").params["dead_time"].value <= 1.5
     assert 0.5 <= a.steering_lag_s <= 1.5
     c = flight.cycle(2)
     assert a.law("speed_kite_wind", "retraction").predict(c).shape == (c.n,)
@@ -95,8 +95,8 @@ def test_split_and_config_errors(flight):
         split_cycles(flight, IdentifyConfig(fit_cycles=(9,)))
     with pytest.raises(ConfigurationError, match="at least 2 cycles"):
         split_cycles(flight.select([1]), IdentifyConfig())
-    with pytest.raises(ConfigurationError, match="min_delay_s must be <= max_delay_s"):
-        IdentifyConfig(min_delay_s=2.0, max_delay_s=1.0)
+    with pytest.raises(ConfigurationError, match="min_dead_time must be <= max_dead_time"):
+        IdentifyConfig(min_dead_time=2.0, max_dead_time=1.0)
     with pytest.raises(ConfigurationError, match="bootstrap must be an integer >= 1"):
         IdentifyConfig(bootstrap=0)
 
@@ -105,7 +105,7 @@ def test_identify_command_on_the_sample(tmp_path, capsys):
     out = tmp_path / "id"
     assert main(["identify", "sample", "--out", str(out), "--bootstrap", "10"]) == 0
     doc = json.loads((out / "identification.json").read_text())
-    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_delay_s"):
+    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_dead_time"):
         assert set(doc[key]) >= {"value", "interval"} and len(doc[key]["interval"]) == 2
     assert doc["cycles"] == {"fit": [1], "test": [2]}
     assert doc["scores"]["turn_rate_actual"]["traction"]["test"]["r2"] > 0.8

@@ -36,7 +36,7 @@ def identified(tmp_path_factory):
     return out / "identification.json"
 
 
-LAW = LawParams(glide_ratio=2.5, shear_exponent=0.2, gain=0.15, offset=0.0, gravity=0.0, delay_s=1.0)
+LAW = LawParams(glide_ratio=2.5, shear_exponent=0.2, gain=0.15, offset=0.0, gravity=0.0, dead_time=1.0)
 
 
 def _synthetic(c):
@@ -46,7 +46,7 @@ def _synthetic(c):
     vk = 20.0 + 5.0 * np.sin(2 * np.pi * c.t / 8.0)
     va = np.full(n, 25.0)
     steer = 0.8 * np.sin(2 * np.pi * c.t / 9.0)
-    shift = round(LAW.delay_s / dt)
+    shift = round(LAW.dead_time / dt)
     th, ph, ga = 0.5, 0.0, 0.3
     theta, phi, gamma = (np.empty(n) for _ in range(3))
     sub = 20

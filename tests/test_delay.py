@@ -1,4 +1,4 @@
-"""Dead-time compensation of the steering input (``MPFCConfig.input_delay``): predictor, closed loop, validation."""
+"""Dead-time compensation of the steering input (``MPFCConfig.dead_time``): predictor, closed loop, validation."""
 
 import math
 
@@ -58,7 +58,7 @@ def _run(config: k.MPFCConfig, samples: int, duration: float = 30.0, solver: k.S
 
 @pytest.mark.parametrize("d", [1, 3, 10])
 def test_predicted_state_is_the_true_state_when_the_command_takes_effect(d):
-    config = SCENARIO.config.replace(input_delay=d * SCENARIO.config.dt)
+    config = SCENARIO.config.replace(dead_time=d * SCENARIO.config.dt)
     ctrl = _controller(config)
     steps: list[k.StepResult] = []
     res = k.simulate(
@@ -90,7 +90,7 @@ def test_predicted_state_is_the_true_state_when_the_command_takes_effect(d):
 
 def test_zero_delay_is_the_controller_without_compensation():
     res, steps = _run(SCENARIO.config, 1, duration=5.0)
-    res0, steps0 = _run(SCENARIO.config.replace(input_delay=0.0), 1, duration=5.0)
+    res0, steps0 = _run(SCENARIO.config.replace(dead_time=0.0), 1, duration=5.0)
     np.testing.assert_array_equal(res.q, res0.q)
     for a, b in zip(steps, steps0, strict=True):
         np.testing.assert_array_equal(a.u, b.u)
@@ -113,7 +113,7 @@ def test_one_sample_delay_closed_loop():
     cfg = SCENARIO.config
     base = k.compute_metrics(_run(cfg, 0)[0])
     res_off, _ = _run(cfg, 1)
-    res_on, _ = _run(cfg.replace(input_delay=cfg.dt), 1)
+    res_on, _ = _run(cfg.replace(dead_time=cfg.dt), 1)
     off, on = k.compute_metrics(res_off), k.compute_metrics(res_on)
     assert base.rms_after_convergence == pytest.approx(5.43e-4, rel=0.02)
     # without compensation the virtual point stalls and the run does not converge
@@ -131,7 +131,7 @@ def test_one_sample_delay_closed_loop():
     [(10, 0.1, 1.8, 8.08e-4), (20, 0.1, 2.3, 4.70e-4), (10, 0.2, 2.4, 4.53e-4)],
 )
 def test_one_second_dead_time_closed_loop(horizon, dt, converge, rms):
-    cfg = SCENARIO.config.replace(horizon=horizon, dt=dt, input_delay=1.0)
+    cfg = SCENARIO.config.replace(horizon=horizon, dt=dt, dead_time=1.0)
     # N = 20 without the compiled C loop (its Python loop takes the same iterates): half the build
     solver = SCENARIO.solver.replace(c_loop=False) if horizon == 20 else SCENARIO.solver
     res, _ = _run(cfg, cfg.delay_samples, solver=solver)
@@ -145,7 +145,7 @@ def test_one_second_dead_time_closed_loop(horizon, dt, converge, rms):
 
 
 def test_reset_forgets_the_pending_inputs():
-    ctrl = _controller(SCENARIO.config.replace(input_delay=0.3))
+    ctrl = _controller(SCENARIO.config.replace(dead_time=0.3))
     q = [0.5, 0.1, 0.3]
     first = [ctrl.step(q).u for _ in range(4)]
     ctrl.reset()
@@ -154,7 +154,7 @@ def test_reset_forgets_the_pending_inputs():
 
 
 def test_finer_simulator_step_interpolates_tau_with_the_delayed_rate():
-    cfg = SCENARIO.config.replace(input_delay=0.2)
+    cfg = SCENARIO.config.replace(dead_time=0.2)
     res, steps = _run(cfg, 4, duration=3.0, dt=0.05)
     sampled = np.flatnonzero(res.sampled)
     for j, i in enumerate(sampled[:-1]):
@@ -166,25 +166,25 @@ def test_finer_simulator_step_interpolates_tau_with_the_delayed_rate():
 @pytest.mark.parametrize(
     ("value", "words"),
     [
-        (-0.1, ["input_delay", ">= 0", "-0.1"]),
-        (0.15, ["whole multiple", "0.15", "dt = 0.1", "0 <= d <= horizon = 10"]),
+        (-0.1, ["dead_time", ">= 0", "-0.1"]),
+        (0.15, ["whole multiple", "0.15", "dt = 0.1", "integer d >= 0"]),
         (1.1, ["at most", "1.1", "N = 10"]),
-        ("soon", ["input_delay", "soon"]),
-        (math.inf, ["input_delay", "inf"]),
+        ("soon", ["dead_time", "soon"]),
+        (math.inf, ["dead_time", "inf"]),
     ],
 )
 def test_input_delay_validation(value, words):
     with pytest.raises(k.ConfigurationError) as info:
-        k.MPFCConfig(input_delay=value)
+        k.MPFCConfig(dead_time=value)
     for w in words:
         assert w in str(info.value)
 
 
 def test_input_delay_accepts_whole_multiples():
-    cfg = k.MPFCConfig(input_delay=0.3)
-    assert cfg.delay_samples == 3 and cfg.input_delay == 0.3
-    assert k.MPFCConfig(input_delay="1.0").delay_samples == 10
-    assert k.MPFCConfig(horizon=20, input_delay=2.0).delay_samples == 20
-    assert hash(cfg) == hash(k.MPFCConfig(input_delay=0.3))
+    cfg = k.MPFCConfig(dead_time=0.3)
+    assert cfg.delay_samples == 3 and cfg.dead_time == 0.3
+    assert k.MPFCConfig(dead_time="1.0").delay_samples == 10
+    assert k.MPFCConfig(horizon=20, dead_time=2.0).delay_samples == 20
+    assert hash(cfg) == hash(k.MPFCConfig(dead_time=0.3))
     with pytest.raises(k.ConfigurationError, match="whole multiple"):
         cfg.replace(dt=0.2)

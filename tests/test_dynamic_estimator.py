@@ -126,7 +126,7 @@ def test_estimates_speed_wind_and_steering_of_the_point_mass() -> None:
     path = k.lemniscate(h=0.6, a=-0.1, check_admissibility=False)
     kite = k.KiteParameters(glide_ratio=4.19, tether_length=300.0)
     mpfc_cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False
+        horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False
     )
     ctrl = k.MPFController(path, kite, mpfc_cfg)
     ctrl.reset(math.pi / 2)

@@ -132,7 +132,7 @@ def test_the_path_check_uses_the_steering_authority() -> None:
 def controller() -> k.MPFController:
     model = DynamicSteeringModel()
     cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False
+        horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False
     )
     return k.MPFController(PATH, KITE, cfg)
 
@@ -174,7 +174,7 @@ def test_flies_the_point_mass_through_the_v3_actuator() -> None:
     plant = k.PointMassKitePlant(k.PointMassParameters(actuator=act))
     model = DynamicSteeringModel()
     cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, input_delay=1.0, model=model, terminal_decrease=False, terminal_progress=False
+        horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False
     )
     ctrl = k.MPFController(PATH, KITE, cfg)
     tau0 = math.pi / 2

@@ -61,8 +61,8 @@ def cross_src(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_export_refuses_other_models_and_bad_arguments(tmp_path: Path) -> None:
-    with pytest.raises(ConfigurationError, match=r"input_delay = 0\.1 is not supported.*allowed: its default 0\.0"):
-        check_exportable(k.MPFCConfig(input_delay=0.1))
+    with pytest.raises(ConfigurationError, match=r"dead_time = 0\.1 is not supported.*allowed: its default 0\.0"):
+        check_exportable(k.MPFCConfig(dead_time=0.1))
     with pytest.raises(ConfigurationError, match=r"path must be a kitempfc\.Path or PathFamily"):
         export_c(tmp_path, "lemniscate")  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="hessian='gauss-newton'"):

@@ -152,8 +152,8 @@ def heading_error(f: Flight) -> np.ndarray:
         ({"sigma_q": (0.01, 0.0, 0.01)}, r"sigma_q\[phi\]"),
         ({"process_wind": -1.0}, "process_wind"),
         ({"process_q": math.nan}, "process_q"),
-        ({"input_delay": 0.15}, "whole multiple"),
-        ({"input_delay": 101.0}, "whole multiple"),
+        ({"dead_time": 0.15}, "whole multiple"),
+        ({"dead_time": 101.0}, "at most 1000 samples"),
         ({"q_margin": 1.0}, "q_margin"),
         ({"estimate_turn_bias": "yes"}, "estimate_turn_bias"),
         ({"substeps": 0}, "substeps"),
@@ -166,8 +166,8 @@ def test_config_refuses_bad_values(changes: dict, match: str) -> None:
 
 
 def test_config_is_frozen_hashable_and_normalised() -> None:
-    a = KalmanEstimatorConfig(sigma_q=0.01, input_delay=0.2)
-    b = KalmanEstimatorConfig(sigma_q=(0.01, 0.01, 0.01), input_delay=0.2)
+    a = KalmanEstimatorConfig(sigma_q=0.01, dead_time=0.2)
+    b = KalmanEstimatorConfig(sigma_q=(0.01, 0.01, 0.01), dead_time=0.2)
     assert a == b and hash(a) == hash(b)
     assert a.sigma_q == (0.01, 0.01, 0.01) and a.delay_samples == 2 and a.state_dim == 4
     assert KalmanEstimatorConfig(estimate_turn_bias=True).state_dim == 5
@@ -445,7 +445,7 @@ def test_dead_time_buffer(controller: k.MPFController, plant: Plant) -> None:
     """The truth receives each command two samples late; the filter told so predicts with the
     command that acts and tracks the heading better than the one that is not told."""
     told = fly(
-        KalmanEstimator(KalmanEstimatorConfig(input_delay=0.2, process_q=(0.002, 0.002, 0.002))),
+        KalmanEstimator(KalmanEstimatorConfig(dead_time=0.2, process_q=(0.002, 0.002, 0.002))),
         controller,
         plant,
         wind=10.0,
@@ -541,12 +541,12 @@ def test_closed_loop_dead_time() -> None:
     prediction uses the wrong command and the loop is more than 10x worse."""
     path = k.lemniscate()
     phases = [k.Phase("fly", path, 60.0)]
-    ctrl = k.MPFController(path, config=k.MPFCConfig(input_delay=0.2))
+    ctrl = k.MPFController(path, config=k.MPFCConfig(dead_time=0.2))
     sensor = GaussianNoiseSensor(sigma_q=0.005, seed=1)
     actuator = DelayActuator(2)
 
     def rms(delay: float) -> float:
-        est = KalmanEstimator(KalmanEstimatorConfig(initial_wind_speed=10.0, input_delay=delay))
+        est = KalmanEstimator(KalmanEstimatorConfig(initial_wind_speed=10.0, dead_time=delay))
         res = k.simulate(ctrl, Q0, phases, wind=k.ConstantWind(13.0), estimator=est, sensor=sensor, actuator=actuator)
         return _rms_late(res)
 

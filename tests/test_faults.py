@@ -137,7 +137,7 @@ def test_fallback_must_be_callable() -> None:
 
 # ---------------------------------------------------------------------- set_path
 def test_set_path_checks_admissibility_like_the_constructor() -> None:
-    steep = k.lemniscate(a=0.02, max_turn_rate=1e6)  # admissible for its own (huge) turn-rate bound only
+    steep = k.lemniscate(a=0.02, u_gamma_max=1e6)  # admissible for its own (huge) turn-rate bound only
     with pytest.raises(k.PathAssumptionError, match="u_gamma_max = 20"):
         k.MPFController(steep)
     c = k.MPFController(PATH)

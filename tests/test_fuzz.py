@@ -158,11 +158,11 @@ _FIELDS: dict[str, tuple[Callable[..., Any], tuple[str, ...]]] = {
         ),
     ),
     "KiteParameters": (k.KiteParameters, ("glide_ratio", "tether_length")),
-    "lemniscate": (k.lemniscate, ("h", "a", "kite", "wind", "max_turn_rate", "check_admissibility")),
-    "circle": (k.circle, ("theta0", "phi0", "radius", "kite", "wind", "max_turn_rate")),
+    "lemniscate": (k.lemniscate, ("h", "a", "kite", "wind", "u_gamma_max", "check_admissibility")),
+    "circle": (k.circle, ("theta0", "phi0", "radius", "kite", "wind", "u_gamma_max")),
     "Path": (
         lambda **kw: Path(**{"family": PATH.family, "parameters": PATH.parameters, **kw}),
-        ("family", "parameters", "kite", "wind", "max_turn_rate", "check_admissibility"),
+        ("family", "parameters", "kite", "wind", "u_gamma_max", "check_admissibility"),
     ),
     "Phase": (
         lambda **kw: Phase(**{"name": "p", "path": PATH, "duration": 1.0, **kw}),
@@ -174,8 +174,8 @@ _FIELDS: dict[str, tuple[Callable[..., Any], tuple[str, ...]]] = {
     "PassThroughEstimator": (comp.PassThroughEstimator, ("wind",)),
     "DelayActuator": (comp.DelayActuator, ("samples", "initial")),
     "DelayActuator.of_duration": (
-        lambda **kw: comp.DelayActuator.of_duration(**{"delay": 0.1, "dt": 0.05, **kw}),
-        ("delay", "dt", "initial"),
+        lambda **kw: comp.DelayActuator.of_duration(**{"dead_time": 0.1, "dt": 0.05, **kw}),
+        ("dead_time", "dt", "initial"),
     ),
     "RateLimitActuator": (
         lambda **kw: comp.RateLimitActuator(**{"max_rate": 1.0, **kw}),

@@ -79,7 +79,7 @@ class SlipKite:
 
 def _fly(plant, model: DynamicSteeringModel, E: float, dead_time: float, duration: float) -> k.SimulationResult:
     cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, input_delay=dead_time, model=model, terminal_decrease=False, terminal_progress=False
+        horizon=10, dt=0.2, dead_time=dead_time, model=model, terminal_decrease=False, terminal_progress=False
     )
     ctrl = k.MPFController(PATH, k.KiteParameters(glide_ratio=E, tether_length=300.0), cfg)
     q0 = PATH.reference(TAU0) + np.array([0.02, 0.0, 0.0])
@@ -142,7 +142,7 @@ def test_identifies_the_point_mass_from_its_log(tmp_path: FsPath) -> None:
     assert ident.model.turn_gain == pytest.approx(0.179, rel=0.15)  # the V3's yaw law, recovered
     assert ident.glide_ratio == pytest.approx(4.19, rel=0.25)
     cfg = ident.config(k.MPFCConfig(horizon=10, dt=0.2))
-    assert cfg.model is ident.model and cfg.input_delay == pytest.approx(1.0)
+    assert cfg.model is ident.model and cfg.dead_time == pytest.approx(1.0)
     # the lag of the lag-free, rate-limited actuator is short: enough RK4 steps to resolve it
     assert cfg.rk4_steps == math.ceil(0.2 / (2 * ident.model.time_constant) - 1e-9)
     with pytest.raises(ConfigurationError, match=r"T_delta = 0.05 s is shorter than half the integrator step"):

@@ -80,11 +80,11 @@ def test_non_periodic_refused():
 def test_assumption4_refused():
     # a tiny, fast-turning circle needs more than the turn-rate limit
     with pytest.raises(k.PathAssumptionError, match="Assumption 4") as err:
-        k.circle(radius=0.01, max_turn_rate=20.0)
+        k.circle(radius=0.01, u_gamma_max=20.0)
     assert err.value.assumption == 4
     assert "required turn rate" in str(err.value)
     # the same path is fine for a kite that can turn fast enough, or without the check
-    k.circle(radius=0.01, max_turn_rate=100.0)
+    k.circle(radius=0.01, u_gamma_max=100.0)
     k.circle(radius=0.01, check_admissibility=False)
     # no wind: the kite cannot fly
     with pytest.raises(k.PathAssumptionError, match="speed"):

@@ -146,8 +146,8 @@ def test_mpfc_flies_the_steering_plant() -> None:
     kite = k.KiteParameters(glide_ratio=2.19, tether_length=200.0)
     from kitempfc.data.replay import fitted_lemniscate
 
-    path = fitted_lemniscate(0.45, 0.15, 0.7, kite=kite, wind=(10.0, 0.0), max_turn_rate=1.5, check_admissibility=False)
-    ctrl = k.MPFController(path, kite, k.MPFCConfig(input_delay=0.5, u_gamma_max=1.5))
+    path = fitted_lemniscate(0.45, 0.15, 0.7, kite=kite, wind=(10.0, 0.0), u_gamma_max=1.5, check_admissibility=False)
+    ctrl = k.MPFController(path, kite, k.MPFCConfig(dead_time=0.5, u_gamma_max=1.5))
     act = SteeringActuatorParameters(dead_time=0.5, rate_limit=2.0)
     plant = SteeringKitePlant(SteeringKiteParameters(actuator=act), steering_map=SteeringMap(V3_TURN_LAW, 0.35))
     res = simulate(

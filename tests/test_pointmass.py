@@ -165,8 +165,8 @@ def test_mpfc_flies_the_point_mass_kite() -> None:
     params = PointMassParameters(actuator=SteeringActuatorParameters(dead_time=0.5, rate_limit=2.0))
     E = params.cl_powered / (params.cd_powered + tether_drag_share(200.0))
     kite = k.KiteParameters(glide_ratio=E, tether_length=200.0)
-    path = fitted_lemniscate(0.45, 0.15, 0.7, kite=kite, wind=(10.0, 0.0), max_turn_rate=1.5, check_admissibility=False)
-    ctrl = k.MPFController(path, kite, k.MPFCConfig(input_delay=0.5, u_gamma_max=1.5))
+    path = fitted_lemniscate(0.45, 0.15, 0.7, kite=kite, wind=(10.0, 0.0), u_gamma_max=1.5, check_admissibility=False)
+    ctrl = k.MPFController(path, kite, k.MPFCConfig(dead_time=0.5, u_gamma_max=1.5))
     plant = PointMassKitePlant(params, steering_map=SteeringMap(TurnLaw(0.179, 0.0049, 0.0, 0.0), 0.35))
     res = simulate(
         ctrl,

@@ -84,7 +84,7 @@ def test_pieces_of_the_loop() -> None:
     loop = build_loop(setup)
     assert isinstance(loop.plant, PointMassKitePlant)
     assert isinstance(loop.wind, MannTurbulence) and loop.wind.seed == setup.seeds[0]
-    assert loop.controller.config.input_delay == pytest.approx(1.0)
+    assert loop.controller.config.dead_time == pytest.approx(1.0)
     assert loop.controller.config.u_gamma_max == U_GAMMA_MAX
     # the filter starts 30 % off the true wind
     assert loop.estimator.config.initial_wind_speed == pytest.approx(13.0)
@@ -169,7 +169,7 @@ def test_scenarios_are_registered() -> None:
     assert {"realistic-figure8", "realistic-pumping"} <= set(EXTENSION_SCENARIOS)
     sc = get_scenario("realistic-pumping")
     assert sc.duration == pytest.approx(140.0)
-    assert sc.config.dt == pytest.approx(0.2) and sc.config.input_delay == pytest.approx(1.0)
+    assert sc.config.dt == pytest.approx(0.2) and sc.config.dead_time == pytest.approx(1.0)
 
 
 def test_robustness_cells() -> None:

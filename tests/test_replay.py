@@ -30,7 +30,7 @@ from kitempfc.sim.scenarios import (
     scenario_names,
 )
 
-LAW = TurnLaw(gain=0.15, offset=0.003, gravity=0.3, delay_s=1.0)
+LAW = TurnLaw(gain=0.15, offset=0.003, gravity=0.3, dead_time=1.0)
 MODEL = ReplayModel(2.5, 0.24, LAW, 0.35, 1.0, fit_cycles=(1,))
 
 
@@ -63,7 +63,7 @@ def test_plant_turns_at_the_law_rate_of_the_delayed_set_steering() -> None:
     for u in commands:
         plant.advance(u, wind=wind, reel_rate=1.0, dt=dt)
     log = plant.log()
-    n = round(LAW.delay_s / dt)
+    n = round(LAW.dead_time / dt)
     # the steering the kite turns with is the one demanded n steps earlier
     np.testing.assert_array_equal(log.applied[n:], log.demanded[:-n])
     # before that: the buffer holds the steering for straight flight at the initial state
@@ -112,7 +112,7 @@ def _sample_model() -> ReplayModel:
 def test_model_from_the_sample() -> None:
     m = _sample_model()
     assert m.fit_cycles == (1,)
-    assert m.turn.delay_s == pytest.approx(1.0)
+    assert m.turn.dead_time == pytest.approx(1.0)
     assert 0.2 < m.steering_limit <= 0.6
     assert 0.5 < m.airspeed_ratio < 2.0
 
@@ -127,8 +127,8 @@ def test_flight_replay_is_registered_lazily() -> None:
     assert "flight-replay" in SCENARIOS and "flight-replay" in EXTENSION_SCENARIOS
     assert "flight-replay" not in scenario_names()  # the paper's scenarios only
     sc = get_scenario("flight-replay")
-    assert sc.config.input_delay == pytest.approx(1.0)
-    assert sc.config.horizon * sc.config.dt > sc.config.input_delay
+    assert sc.config.dead_time == pytest.approx(1.0)
+    assert sc.config.horizon * sc.config.dt > sc.config.dead_time
     assert EXTENSION_DOCS["flight-replay"] == "docs/flight-data.md"
 
 

@@ -169,7 +169,7 @@ def _closed_loop(config, delay_steps, duration=40.0):
 
 @pytest.mark.slow
 def test_closed_loop_with_one_second_dead_time():
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=SteeringModel(bias_time_constant=5.0))
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, dead_time=1.0, model=SteeringModel(bias_time_constant=5.0))
     run, m = _closed_loop(cfg, delay_steps=5)
     assert m.failures == 0
     assert m.converge_time < 5.0
@@ -177,7 +177,7 @@ def test_closed_loop_with_one_second_dead_time():
     assert np.all(np.abs(run.u[:, 1]) <= 0.35)
     assert 1e-4 < abs(float(np.mean(run.u[:, 1]))) < 0.35
     # the same plant, the controller not told of the dead time: no convergence
-    _, m0 = _closed_loop(cfg.replace(input_delay=0.0), delay_steps=5, duration=30.0)
+    _, m0 = _closed_loop(cfg.replace(dead_time=0.0), delay_steps=5, duration=30.0)
     assert not m0.rms_after_convergence <= 5e-3
 
 
@@ -254,7 +254,7 @@ def test_closed_loop_on_the_library_steering_plant():
     actuator = steering.SteeringActuatorParameters(dead_time=1.0, time_constant=0.2, rate_limit=math.inf)
     plant = steering.SteeringKitePlant(steering.SteeringKiteParameters(glide_ratio=5.0, actuator=actuator))
     model = SteeringModel(airspeed=AirspeedModel.KINEMATIC)
-    cfg = k.MPFCConfig(horizon=10, dt=0.2, input_delay=1.0, model=model)
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, dead_time=1.0, model=model)
     ctrl = k.MPFController(PATH, k.KiteParameters(tether_length=200.0), cfg)
     run = k.simulate(ctrl, Q0, [k.Phase("fly", PATH, 40.0)], plant=plant)
     m = k.compute_metrics(run)

@@ -121,8 +121,8 @@ def test_bad_options_are_refused(fields: dict[str, object], match: str) -> None:
 
 
 def test_bad_arguments_are_refused() -> None:
-    with pytest.raises(ConfigurationError, match="input_delay must be 0"):
-        TrackingController(PATH, config=k.MPFCConfig(input_delay=0.1), solver=IPOPT)
+    with pytest.raises(ConfigurationError, match="dead_time must be 0"):
+        TrackingController(PATH, config=k.MPFCConfig(dead_time=0.1), solver=IPOPT)
     with pytest.raises(ConfigurationError, match="SQPOptions or IpoptOptions"):
         TrackingController(PATH, solver=k.RTIOptions())
     with pytest.raises(ConfigurationError, match="exceeds the configured u_tau_max"):

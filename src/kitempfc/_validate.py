@@ -72,6 +72,33 @@ def seed(name: str, value: object) -> int:
     return int(value)
 
 
+def samples(
+    name: str, seconds: float, dt: float, *, exact: bool = True, most: int | None = None, signed: bool = False
+) -> int:
+    """The duration ``seconds`` [s] >= 0 in whole samples of ``dt`` [s] > 0: the one rule of the library.
+
+    ``d = floor(seconds / dt + 1/2)``, the nearest whole number, ties up (a tolerance of 1e-9 takes
+    ``0.15 / 0.1`` as the tie it is meant to be). With ``exact`` the duration must be that ``d * dt``
+    to 1e-9 relative; ``most`` bounds ``d``; ``signed`` admits a negative duration (a lag fitted
+    to data may be a lead). Errors name ``name``, the value, the rule and what is allowed.
+    """
+    s = finite(name, seconds, unit="s") if signed else nonnegative(name, seconds, unit="s")
+    h = positive(f"{name}: sample time dt", dt, unit="s")
+    ratio = s / h
+    d = math.floor(ratio + 0.5 + 1e-9)
+    if exact and abs(ratio - d) > 1e-9 * max(abs(d), 1):
+        raise ConfigurationError(
+            f"{name} must be a whole multiple of the sample time dt = {h:g} s, got {seconds!r} s "
+            f"({ratio:.6g} samples); allowed: d * dt for an integer d >= 0"
+            + ("" if most is None else f" with d <= {most}")
+        )
+    if most is not None and d > most:
+        raise ConfigurationError(
+            f"{name} must be at most {most} samples of dt = {h:g} s ({most * h:.6g} s), got {seconds!r} s ({d} samples)"
+        )
+    return d
+
+
 def replace_fields(obj: D, changes: Mapping[str, Any], *, noun: str = "field") -> D:
     """A copy of the dataclass ``obj`` with ``changes`` applied (validated again by its ``__post_init__``).
 

@@ -182,7 +182,7 @@ class FieldController:
         return self.config.u_gamma_max
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
         return self.config.u_gamma_max
 

@@ -286,7 +286,7 @@ class GuidanceController:
         return self.config.u_gamma_max
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
         return self.config.u_gamma_max
 

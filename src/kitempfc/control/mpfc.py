@@ -40,7 +40,7 @@ Choices documented in ``docs/ocp.md``:
   inside the bounds. After a solve that raised, the next step starts cold.
   Input errors (a state outside Q, a non-finite wind, ...) are raised before
   the solve. See ``docs/reliability.md``.
-* **Dead-time compensation.** With ``config.input_delay = d * dt > 0`` the
+* **Dead-time compensation.** With ``config.dead_time = d * dt > 0`` the
   ``u_gamma`` commanded at step ``k`` reaches the kite at step ``k + d``. The
   controller keeps its last ``d`` commands ``(u_tau, u_gamma)``; each step it
   propagates the measured ``(theta, phi, gamma, tau)`` through the ``d`` pending
@@ -224,7 +224,7 @@ class MPFController:
         return self._u_max
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The heading-rate bound [rad/s] paths are checked against (``config.u_gamma_max``)."""
         return self.config.u_gamma_max
 

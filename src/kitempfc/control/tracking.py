@@ -45,7 +45,7 @@ than the schedule, it lags or leads the reference point and the tracking error s
   reported (``success=False``, ``fallback``). The command is always ``(omega_ref, u_gamma)``
   with ``|u_gamma| <= u_gamma_max``, finite.
 
-A steering dead time (``MPFCConfig.input_delay > 0``) is not compensated by this controller
+A steering dead time (``MPFCConfig.dead_time > 0``) is not compensated by this controller
 and is refused.
 """
 
@@ -216,7 +216,7 @@ class TrackingController:
         The OCP's horizon, ``dt``, weights, bounds and prediction model (default: the paper's
         values). The terminal constraints are always off: the controller uses
         ``config.replace(terminal_decrease=False, terminal_progress=False)`` (:attr:`config`).
-        ``input_delay`` must be 0.
+        ``dead_time`` must be 0.
     options : TrackingOptions, optional
         The schedule's rate (default: derived from the speed law).
     solver : SQPOptions or IpoptOptions, optional
@@ -259,14 +259,14 @@ class TrackingController:
         self.options = opts.replace(**fields) if fields else opts
         self.kite = kite if kite is not None else KiteParameters()
         cfg = config if config is not None else MPFCConfig()
-        if cfg.input_delay > 0:
+        if cfg.dead_time > 0:
             raise ConfigurationError(
-                f"the tracking controller does not compensate a steering dead time: input_delay must be 0, "
-                f"got {cfg.input_delay} s"
+                f"the tracking controller does not compensate a steering dead time: dead_time must be 0, "
+                f"got {cfg.dead_time} s"
             )
         self.config = cfg.replace(terminal_decrease=False, terminal_progress=False)
         self.solver_options = SQPOptions() if solver is None else solver
-        path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
+        path.check_admissibility(self.kite, path.wind, u_gamma_max=self.config.u_gamma_max)
         self._path = path
         self._solvers: dict[float, _Solver] = {}
         self._active = self._solver_for(self.rate_for(path))
@@ -293,7 +293,7 @@ class TrackingController:
         return self.config.u_gamma_max
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
         return self.config.u_gamma_max
 
@@ -335,7 +335,7 @@ class TrackingController:
             )
         if path is self._path:
             return
-        path.check_admissibility(self.kite, path.wind, max_turn_rate=self.config.u_gamma_max)
+        path.check_admissibility(self.kite, path.wind, u_gamma_max=self.config.u_gamma_max)
         omega = self.rate_for(path)
         if self._tau0 is not None and omega != self._active.omega:
             self._tau0 = self.tau  # restart the schedule at the current phase with the new rate

@@ -207,6 +207,6 @@ class PathFollowingController(ClosedLoopController, Protocol):
         ...
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The heading-rate bound [rad/s] the controller checks its paths against (Assumption 4)."""
         ...

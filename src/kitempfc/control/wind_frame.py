@@ -132,7 +132,7 @@ class WindFrameController:
         if not isinstance(controller, PathFollowingController):
             raise ConfigurationError(
                 "controller must be a path-following controller (the controller contract with path and "
-                f"max_turn_rate, e.g. a kitempfc.MPFController), got {type(controller).__name__}"
+                f"u_gamma_max, e.g. a kitempfc.MPFController), got {type(controller).__name__}"
             )
         if options is not None and not isinstance(options, WindFrameOptions):
             raise ConfigurationError(f"options must be a WindFrameOptions, got {type(options).__name__}")
@@ -144,7 +144,7 @@ class WindFrameController:
                 raise ConfigurationError(
                     f"fallback_paths[{i}] must be a Path of the controller's family {family.name!r}, got {fb!r}"
                 )
-            fb.check_admissibility(controller.kite, fb.wind, max_turn_rate=controller.max_turn_rate)
+            fb.check_admissibility(controller.kite, fb.wind, u_gamma_max=controller.u_gamma_max)
         self.controller = controller
         self.options = options if options is not None else WindFrameOptions()
         self.fallback_paths = tuple(fallback_paths)
@@ -167,9 +167,9 @@ class WindFrameController:
         return self.controller.command_bound
 
     @property
-    def max_turn_rate(self) -> float:
+    def u_gamma_max(self) -> float:
         """The wrapped controller's heading-rate bound [rad/s]."""
-        return self.controller.max_turn_rate
+        return self.controller.u_gamma_max
 
     @property
     def kite(self) -> KiteParameters:
@@ -308,7 +308,7 @@ class WindFrameController:
         if not why:
             try:
                 path.check_admissibility(
-                    self.kite, wind, key[4] * o.reel_rate_resolution, L, max_turn_rate=self.controller.max_turn_rate
+                    self.kite, wind, key[4] * o.reel_rate_resolution, L, u_gamma_max=self.controller.u_gamma_max
                 )
             except PathAssumptionError as exc:
                 why = str(exc)

@@ -35,7 +35,7 @@ class IdentifyConfig:
     fit_cycles, test_cycles : tuple of int, optional
         Cycle numbers to fit on and to score on. Default: the first half (rounded up) of the
         cycles, in order, for fitting, the rest for testing.
-    min_delay_s, max_delay_s : float
+    min_dead_time, max_dead_time : float
         Range of the dead-time scan of the turn-rate law [s] (step: the sample interval).
     bootstrap : int
         Bootstrap replicates for the intervals (>= 1).
@@ -51,8 +51,8 @@ class IdentifyConfig:
 
     fit_cycles: tuple[int, ...] | None = None
     test_cycles: tuple[int, ...] | None = None
-    min_delay_s: float = -1.0
-    max_delay_s: float = 3.0
+    min_dead_time: float = -1.0
+    max_dead_time: float = 3.0
     bootstrap: int = 200
     block_s: float = 30.0
     seed: int = 0
@@ -64,10 +64,10 @@ class IdentifyConfig:
         v.positive("block_s", self.block_s, unit="s")
         v.positive("reference_height", self.reference_height, unit="m")
         v.positive("kite_wind_window_s", self.kite_wind_window_s, unit="s")
-        lo = v.finite("min_delay_s", self.min_delay_s, unit="s")
-        hi = v.finite("max_delay_s", self.max_delay_s, unit="s")
+        lo = v.finite("min_dead_time", self.min_dead_time, unit="s")
+        hi = v.finite("max_dead_time", self.max_dead_time, unit="s")
         if not lo <= hi:
-            raise ConfigurationError(f"min_delay_s must be <= max_delay_s, got {lo!r} > {hi!r}")
+            raise ConfigurationError(f"min_dead_time must be <= max_dead_time, got {lo!r} > {hi!r}")
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ class LawFit:
     output : str
         What the law predicts and its unit.
     params : dict of str to Estimate
-        Fitted parameters (for the turn-rate laws including ``delay_s``).
+        Fitted parameters (for the turn-rate laws including ``dead_time``).
     fit, test : Score
         Scores on the fit cycles (in-sample) and on the test cycles.
     test_by_cycle : dict of int to Score
@@ -193,5 +193,5 @@ class Identification:
             "glide_ratio": entry(paper, "glide_ratio", "E of the paper's speed law, ground wind with power-law shear"),
             "shear_exponent": entry(paper, "shear_exponent", "alpha of the power-law wind profile (paper's law)"),
             "turn_rate_gain": entry(actual, "gain", "c1 of the turn-rate law with the actual steering"),
-            "steering_delay_s": entry(set_, "delay_s", "dead time from the set steering to the turn rate"),
+            "steering_dead_time": entry(set_, "dead_time", "dead time from the set steering to the turn rate"),
         }

@@ -276,13 +276,13 @@ def _fit_kite_wind(fit: _Data, test: _Data, phase: str, cfg: IdentifyConfig, *, 
 def _fit_turn(fit: _Data, test: _Data, phase: str, cfg: IdentifyConfig, steering: SteeringSource) -> LawFit:
     """Turn-rate law with a dead-time scan: linear LS per delay, the delay of the smallest residual."""
     dt = fit.cycles[0].dt
-    delays = [k * dt for k in range(round(cfg.min_delay_s / dt), round(cfg.max_delay_s / dt) + 1)]
+    delays = [k * dt for k in range(round(cfg.min_dead_time / dt), round(cfg.max_dead_time / dt) + 1)]
     y_all = _cat(fit, measured_turn_rate)
     ok_speed = _cat(fit, lambda c: c.kite_speed) > _MIN_KITE_SPEED
     designs = [
         np.concatenate(
             [
-                turn_rate_regressors(c, delay_s=d, steering=steering)[m]
+                turn_rate_regressors(c, dead_time=d, steering=steering)[m]
                 for c, m in zip(fit.cycles, fit.masks, strict=True)
             ]
         )
@@ -319,7 +319,7 @@ def _fit_turn(fit: _Data, test: _Data, phase: str, cfg: IdentifyConfig, steering
     c1, c0, c2 = (float(x) for x in beta)
 
     def predict(c: FlightCycle) -> NDArray[np.float64]:
-        out = turn_rate(c, c1, c0, c2, delay_s=delay, steering=steering)
+        out = turn_rate(c, c1, c0, c2, dead_time=delay, steering=steering)
         return np.where(c.kite_speed > _MIN_KITE_SPEED, out, np.nan)
 
     fs, ts, tb = _scores(fit, test, measured_turn_rate, predict)
@@ -328,7 +328,7 @@ def _fit_turn(fit: _Data, test: _Data, phase: str, cfg: IdentifyConfig, steering
         "gain": Estimate(c1, _interval(col[1]), float(std[0]), "rad/m"),
         "offset": Estimate(c0, _interval(col[2]), float(std[1]), "rad/m"),
         "gravity": Estimate(c2, _interval(col[3]), float(std[2]), "-"),
-        "delay_s": Estimate(delay, _interval(col[0]), math.nan, "s"),
+        "dead_time": Estimate(delay, _interval(col[0]), math.nan, "s"),
     }
     extra = {"samples_fitted": float(y.size)}
     return LawFit(

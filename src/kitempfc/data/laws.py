@@ -29,6 +29,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import speed
 from .loader import G0, FlightCycle
@@ -148,13 +149,13 @@ def _steering(cycle: FlightCycle, steering: SteeringSource) -> NDArray[np.float6
 
 
 def turn_rate_regressors(
-    cycle: FlightCycle, *, delay_s: float = 0.0, steering: SteeringSource = "actual"
+    cycle: FlightCycle, *, dead_time: float = 0.0, steering: SteeringSource = "actual"
 ) -> NDArray[np.float64]:
     r"""Columns :math:`(v_a\delta(t-d),\ v_a,\ g\cos\vartheta\sin\gamma/v_k)` of the turn-rate law, shape (n, 3).
 
     Rows where the delayed steering is undefined (the first :math:`d/\Delta t` samples) are NaN.
     """
-    shift = round(delay_s / cycle.dt)
+    shift = v.samples("dead_time", dead_time, cycle.dt, exact=False, signed=True)
     d = delayed(_steering(cycle, steering), shift)
     with np.errstate(divide="ignore", invalid="ignore"):
         grav = G0 * np.cos(cycle.theta) * np.sin(cycle.gamma) / cycle.kite_speed
@@ -167,13 +168,13 @@ def turn_rate(
     offset: float = 0.0,
     gravity: float = 0.0,
     *,
-    delay_s: float = 0.0,
+    dead_time: float = 0.0,
     steering: SteeringSource = "actual",
 ) -> NDArray[np.float64]:
     r"""Heading rate :math:`\dot\gamma` [rad/s] of the turn-rate law.
 
     ``gain`` :math:`c_1` [rad/m], ``offset`` :math:`c_0` [rad/m], ``gravity`` :math:`c_2` [-],
-    ``delay_s`` the dead time :math:`d` [s] of the ``steering`` ("actual" or "set") signal.
+    ``dead_time`` the dead time :math:`d` [s] of the ``steering`` ("actual" or "set") signal.
     """
-    X = turn_rate_regressors(cycle, delay_s=delay_s, steering=steering)
+    X = turn_rate_regressors(cycle, dead_time=dead_time, steering=steering)
     return np.asarray(X @ np.array([gain, offset, gravity]), dtype=float)

@@ -70,7 +70,7 @@ class LawParams:
 
     ``glide_ratio`` :math:`E` [-] and ``shear_exponent`` :math:`\\alpha` [-] of the paper's speed
     law; ``gain`` :math:`c_1` [rad/m], ``offset`` :math:`c_0` [rad/m], ``gravity`` :math:`c_2` [-]
-    and ``delay_s`` :math:`d` [s] of the turn-rate law on the set steering.
+    and ``dead_time`` :math:`d` [s] of the turn-rate law on the set steering.
     """
 
     glide_ratio: float
@@ -78,7 +78,7 @@ class LawParams:
     gain: float
     offset: float
     gravity: float
-    delay_s: float
+    dead_time: float
 
 
 @dataclass(frozen=True)
@@ -263,7 +263,7 @@ class _Start:
         self.q0 = (cycle.theta[i0], cycle.phi[i0], cycle.gamma[i0])
         self.L0, self.z0 = cycle.tether_length[i0], cycle.reel_rate[i0]
         self.vk0, self.va0 = cycle.kite_speed[i0], cycle.airspeed[i0]
-        shift = round(lp.delay_s / self.dt)
+        shift = v.samples("dead_time", lp.dead_time, self.dt, exact=False, signed=True)
         self.steer = delayed(cycle.steering_set, shift)  # commanded steering reaching the kite at each sample
         self.gamma_u = np.unwrap(cycle.gamma)
         self.rate = np.gradient(self.gamma_u, cycle.t)  # central differences: oracle rows only

@@ -3,7 +3,7 @@ r"""Flight replay: the MPFC flies a cycle's fitted path on a plant with the laws
 The plant and what it takes from the identification (:class:`IdentifiedLawPlant`, :class:`ReplayModel`)
 live in :mod:`kitempfc.data.replay_plant` and are re-exported here.
 
-:func:`replay_cycle` runs the MPFC (``MPFCConfig(input_delay=d)``) on the cycle's fitted
+:func:`replay_cycle` runs the MPFC (``MPFCConfig(dead_time=d)``) on the cycle's fitted
 lemniscate (:func:`fitted_lemniscate`: :math:`\vartheta = h + a\sin 2\tau`,
 :math:`\varphi = \varphi_0 + b\cos\tau`, free :math:`b/a` and :math:`\varphi_0`, flown in the real
 kite's direction) from the real kite's state at the start of traction, over the traction phase's
@@ -229,7 +229,7 @@ def plan_replay(
     if idx.size < 20:
         raise DataError(f"cycle {cycle.cycle_id} has {idx.size} traction samples; the replay needs >= 20")
     i0, i1 = int(idx[0]), int(idx[-1])
-    delay = round(model.turn.delay_s / v.positive("dt", dt, unit="s")) * dt
+    delay = v.samples("identified dead_time", model.turn.dead_time, dt, exact=False, signed=True) * dt
     if not horizon * dt > delay:
         raise ConfigurationError(
             f"horizon N * dt = {horizon * dt:g} s must exceed the dead time {delay:g} s (rounded to dt = {dt:g} s); "
@@ -247,8 +247,8 @@ def plan_replay(
     kite = KiteParameters(glide_ratio=model.glide_ratio, tether_length=L0)
     probe = fitted_lemniscate(fit.h, sign * fit.a, fit.b, fit.phi0, check_admissibility=False)
     u_max = U_GAMMA_MARGIN * required_turn_rate(probe, kite, (w_kite, 0.0), z)
-    config = MPFCConfig(horizon=horizon, dt=dt, input_delay=delay, u_gamma_max=u_max)
-    path = fitted_lemniscate(fit.h, sign * fit.a, fit.b, fit.phi0, kite=kite, wind=(w_kite, 0.0), max_turn_rate=u_max)
+    config = MPFCConfig(horizon=horizon, dt=dt, dead_time=delay, u_gamma_max=u_max)
+    path = fitted_lemniscate(fit.h, sign * fit.a, fit.b, fit.phi0, kite=kite, wind=(w_kite, 0.0), u_gamma_max=u_max)
     q0 = (float(cycle.theta[i0]), float(cycle.phi[i0]), float(cycle.gamma[i0]))
     tau0 = float(closest_distance(np.array(q0[:1]), np.array(q0[1:2]), (fit.h, sign * fit.a, fit.b, fit.phi0))[0][0])
     return ReplayPlan(
@@ -365,7 +365,7 @@ def flight_replay_scenario() -> ReplayScenario:
     return ReplayScenario(
         "flight-replay",
         f"MPFC on the fitted lemniscate of sample cycle {SCENARIO_CYCLE}; plant with the laws and the "
-        f"{model.turn.delay_s:g} s steering dead time identified on cycle {SCENARIO_FIT_CYCLE} "
+        f"{model.turn.dead_time:g} s steering dead time identified on cycle {SCENARIO_FIT_CYCLE} "
         "(docs/flight-data.md, Replay).",
         plan.config,
         plan.phases(),

@@ -124,7 +124,7 @@ def replay_model(
             f"fit cycles {[c.cycle_id for c in fit_cycles]} have no traction samples with airspeed and steering"
         )
     ratio = float(np.dot(a, k) / np.dot(k, k))
-    turn = TurnLaw(params.gain, params.offset, params.gravity, params.delay_s)
+    turn = TurnLaw(params.gain, params.offset, params.gravity, params.dead_time)
     return ReplayModel(
         params.glide_ratio,
         params.shear_exponent,
@@ -151,7 +151,7 @@ def sample_replay_model(flight: Flight, fit_cycles: Sequence[int]) -> ReplayMode
         gain=turn["gain"].value,
         offset=turn["offset"].value,
         gravity=turn["gravity"].value,
-        delay_s=turn["delay_s"].value,
+        dead_time=turn["dead_time"].value,
     )
     return replay_model(params, flight.select(fit).cycles, reference_height=ident.config.reference_height)
 
@@ -217,14 +217,7 @@ class IdentifiedLawPlant:
         return PlantState(self._x[:3].copy(), float(self._x[3]))
 
     def _delay_steps(self, dt: float) -> int:
-        d = self.model.turn.delay_s
-        n = round(d / dt)
-        if abs(n * dt - d) > 1e-9 * max(1.0, d):
-            raise ConfigurationError(
-                f"plant step dt = {dt!r} s: the steering dead time {d!r} s must be a whole multiple of it "
-                f"({d / dt:.6g} steps); allowed: dt = d / n for an integer n >= 1"
-            )
-        return n
+        return v.samples("the plant's steering dead_time", self.model.turn.dead_time, dt)
 
     def advance(self, u_gamma: float, *, wind: NDArray[np.float64], reel_rate: float, dt: float) -> PlantState:
         """One step of ``dt`` [s]: map ``u_gamma`` to the set steering, turn with the one of ``d`` s earlier."""

@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import _validate as v
 from ..errors import ConfigurationError, DataError
 from .laws import REFERENCE_HEIGHT
 from .loader import Flight, FlightCycle
@@ -188,7 +189,7 @@ def read_params(path: str | FsPath) -> PredictionParams:
             gain=_number(doc, (*tr, "gain", "value"), src),
             offset=_number(doc, (*tr, "offset", "value"), src),
             gravity=_number(doc, (*tr, "gravity", "value"), src),
-            delay_s=_number(doc, (*tr, "delay_s", "value"), src),
+            dead_time=_number(doc, (*tr, "dead_time", "value"), src),
         )
     ref = (
         doc.get("config", {}).get("reference_height_m", REFERENCE_HEIGHT)
@@ -244,7 +245,7 @@ def prediction_errors(
     pos, pos_m, head = [], [], []
     for c in cycles:
         steps = _steps(horizon_s, c.dt)
-        back = max(1, round(lp.delay_s / c.dt) + 1)
+        back = max(1, v.samples("dead_time", lp.dead_time, c.dt, exact=False, signed=True) + 1)
         i0 = _starts(c, phase, steps, back)
         if i0.size == 0:
             continue

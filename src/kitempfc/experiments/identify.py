@@ -1,7 +1,7 @@
 """``kitempfc identify DATA --out OUT``: fit the speed and turn-rate laws to flight data, with intervals and scores.
 
 Writes ``OUT/identification.json`` (the headline values ``glide_ratio``, ``shear_exponent``,
-``turn_rate_gain``, ``steering_delay_s``, every law's parameters and scores per phase, the fit and
+``turn_rate_gain``, ``steering_dead_time``, every law's parameters and scores per phase, the fit and
 test cycles, the mapping check and the data-quality report) and, unless ``--no-plots``, the
 figures ``speed_fit.png``, ``turn_rate_fit.png`` and ``delay_scan.png``.
 """
@@ -121,8 +121,8 @@ def report(flight: Flight, res: Identification, *, command: str) -> dict[str, An
         "bootstrap": cfg.bootstrap,
         "block_s": cfg.block_s,
         "seed": cfg.seed,
-        "min_delay_s": cfg.min_delay_s,
-        "max_delay_s": cfg.max_delay_s,
+        "min_dead_time": cfg.min_dead_time,
+        "max_dead_time": cfg.max_dead_time,
         "reference_height_m": cfg.reference_height,
         "kite_wind_window_s": cfg.kite_wind_window_s,
         "fit_cycles_given": cfg.fit_cycles is not None,
@@ -164,7 +164,7 @@ def _plots(flight: Flight, res: Identification, out: FsPath) -> list[FsPath]:
             test.t,
             np.where(m, lf.predict(test), np.nan),
             lw=1,
-            label=f"{law} (d = {lf.params['delay_s'].value:g} s, test R² {lf.test.r2:.2f})",
+            label=f"{law} (d = {lf.params['dead_time'].value:g} s, test R² {lf.test.r2:.2f})",
         )
     ax.set_xlabel(f"t [s], cycle {test.cycle_id} (a test cycle), traction")
     ax.set_ylabel("turn rate [rad/s]")
@@ -196,8 +196,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = IdentifyConfig(
         fit_cycles=_cycles(args.fit_cycles, "--fit-cycles"),
         test_cycles=_cycles(args.test_cycles, "--test-cycles"),
-        min_delay_s=args.min_delay,
-        max_delay_s=args.max_delay,
+        min_dead_time=args.min_delay,
+        max_dead_time=args.max_delay,
         bootstrap=args.bootstrap,
         block_s=args.block,
         seed=args.seed,
@@ -223,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
         figures = [] if args.no_plots else _plots(flight, res, staging)
     out = target.path
     print(f"cycles: fit {list(res.fit_cycles)}, test {list(res.test_cycles)}")
-    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_delay_s"):
+    for key in ("glide_ratio", "shear_exponent", "turn_rate_gain", "steering_dead_time"):
         e = doc[key]
         lo, hi = e["interval"]
         print(f"{key:17s} {e['value']:9.4g}  [{lo:.4g}, {hi:.4g}] {e['unit']}")

@@ -209,7 +209,7 @@ class IdentifiedModel:
         enough RK4 steps per sample for the identified lag (:meth:`DynamicSteeringModel.check_config`)."""
         d = min(round(self.dead_time / base.dt), base.horizon)
         steps = max(base.rk4_steps, math.ceil(base.dt / (2.0 * self.model.time_constant) - 1e-9))
-        return base.replace(model=self.model, input_delay=d * base.dt, rk4_steps=steps)
+        return base.replace(model=self.model, dead_time=d * base.dt, rk4_steps=steps)
 
     def kite(self, tether_length: float) -> KiteParameters:
         """The controller's kite: the identified glide ratio at ``tether_length`` [m]."""

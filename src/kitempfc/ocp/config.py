@@ -97,7 +97,7 @@ class MPFCConfig:
         Initial guesses tried at a cold start, best converged cost kept; any of
         :data:`COLD_START_GUESSES` (``"nominal-rate"``, ``"zero-rate"``, ``"reference"``,
         see :mod:`kitempfc.control.mpfc`). One entry = a single cold solve.
-    input_delay : float
+    dead_time : float
         Known dead time :math:`d\,\delta` [s] of the steering input ``u_gamma`` between the
         controller's command and the kite, compensated outside the NLP by a predictor
         (see :mod:`kitempfc.control.mpfc` and ``docs/ocp.md``). Default 0 (none). It must be a
@@ -142,7 +142,7 @@ class MPFCConfig:
     graph: Graph = "SX"
     warm_start: bool = True
     cold_start: tuple[ColdStartGuess, ...] = ("nominal-rate", "zero-rate", "reference")
-    input_delay: float = 0.0
+    dead_time: float = 0.0
     tau_speed_bound: float | None = None
     model: PredictionModel = field(default_factory=HeadingRateModel)
 
@@ -188,7 +188,7 @@ class MPFCConfig:
         if not guesses or any(not isinstance(g, str) or g not in COLD_START_GUESSES for g in guesses):
             raise ConfigurationError(f"cold_start must be a non-empty tuple of {COLD_START_GUESSES}, got {raw!r}")
         put("cold_start", guesses)
-        put("input_delay", self._checked_delay())
+        put("dead_time", self._checked_delay())
         if self.tau_speed_bound is not None:
             if isinstance(self.tau_speed_bound, (bool, np.bool_)):
                 raise ConfigurationError(f"tau_speed_bound must be a number > 0 or None, got {self.tau_speed_bound!r}")
@@ -201,19 +201,13 @@ class MPFCConfig:
         self.model.check_config(self)
 
     def _checked_delay(self) -> float:
-        """``input_delay`` [s] as a float: ``d * dt`` for a whole ``d`` with ``0 <= d <= horizon``."""
-        raw = self.input_delay
-        delay = v.nonnegative("input_delay", raw, unit="s")
-        ratio = delay / self.dt
-        d = round(ratio)
-        if abs(ratio - d) > 1e-9 * max(d, 1):
-            raise ConfigurationError(
-                f"input_delay must be a whole multiple of the sampling time dt = {self.dt} s, got {raw!r} s "
-                f"({ratio:.6g} samples); allowed: d * dt for an integer d with 0 <= d <= horizon = {self.horizon}"
-            )
+        """``dead_time`` [s] as a float: ``d * dt`` for a whole ``d`` with ``0 <= d <= horizon``."""
+        raw = self.dead_time
+        delay = v.nonnegative("dead_time", raw, unit="s")
+        d = v.samples("dead_time", delay, self.dt)
         if d > self.horizon:
             raise ConfigurationError(
-                f"input_delay must be at most horizon * dt = {self.horizon * self.dt:.6g} s (d <= N = "
+                f"dead_time must be at most horizon * dt = {self.horizon * self.dt:.6g} s (d <= N = "
                 f"{self.horizon} samples: the predictor does not extrapolate beyond the horizon), got {raw!r} s "
                 f"({d} samples); use a longer horizon N or sampling time dt"
             )
@@ -221,8 +215,8 @@ class MPFCConfig:
 
     @property
     def delay_samples(self) -> int:
-        """Dead time ``d = input_delay / dt`` in samples."""
-        return round(self.input_delay / self.dt)
+        """Dead time ``d = dead_time / dt`` in samples."""
+        return v.samples("dead_time", self.dead_time, self.dt)
 
     @property
     def nx(self) -> int:

@@ -130,7 +130,7 @@ class DynamicSteeringModel(PredictionModel):
     parameters: models that differ in their values share one compiled solver (whether the rate
     bound, the speed floor and the rate cost are there at all is structural).
 
-    The dead time of the set steering is :attr:`kitempfc.MPFCConfig.input_delay`; the lift-to-drag
+    The dead time of the set steering is :attr:`kitempfc.MPFCConfig.dead_time`; the lift-to-drag
     ratio ``E`` is the controller's glide ratio (:attr:`kitempfc.KiteParameters.glide_ratio`).
     """
 

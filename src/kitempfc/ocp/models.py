@@ -244,7 +244,7 @@ class PredictionModel(abc.ABC):
         :attr:`MPFCConfig.u_gamma_max` at the kinematic speed. Raises
         :class:`~kitempfc.errors.PathAssumptionError` if not.
         """
-        path.check_admissibility(kite, path.wind, max_turn_rate=config.u_gamma_max)
+        path.check_admissibility(kite, path.wind, u_gamma_max=config.u_gamma_max)
 
     @abc.abstractmethod
     def tracker(self, config: MPFCConfig) -> ModelTracker:

@@ -220,11 +220,9 @@ class DelayActuator:
         self.reset()
 
     @classmethod
-    def of_duration(cls, delay: float, dt: float, initial: float = 0.0) -> DelayActuator:
-        """The delay ``delay`` [s] >= 0 rounded to the nearest whole number of simulator steps ``dt`` [s]."""
-        d = v.nonnegative("actuator delay", delay, unit="s")
-        h = v.positive("simulator step dt", dt, unit="s")
-        return cls(round(d / h), initial)
+    def of_duration(cls, dead_time: float, dt: float, initial: float = 0.0) -> DelayActuator:
+        """The dead time ``dead_time`` [s] >= 0 to the nearest whole number of simulator steps ``dt`` [s], ties up."""
+        return cls(v.samples("actuator dead_time", dead_time, dt, exact=False), initial)
 
     def reset(self) -> None:
         """Fill the buffer with ``samples`` copies of ``initial``."""

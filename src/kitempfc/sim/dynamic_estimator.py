@@ -41,7 +41,7 @@ from .. import _validate as v
 from ..errors import ConfigurationError
 from ..ocp.dynamic_steering import GRAVITY, DynamicSteeringModel, air_relative
 from ..system.model import wind_components, wrap_angle
-from .estimator_config import FilterUpdate
+from .estimator_config import MAX_DEAD_TIME_SAMPLES, FilterUpdate
 from .estimators import _make_ekf, _reading
 from .interfaces import Estimate, Measurement
 
@@ -123,13 +123,7 @@ class DynamicEstimatorConfig:
             raise ConfigurationError(f"model must be a kitempfc DynamicSteeringModel, got {self.model!r}")
         put(self, "glide_ratio", v.positive("glide_ratio", self.glide_ratio))
         put(self, "dt", v.positive("estimator dt", self.dt, unit="s"))
-        delay = v.nonnegative("estimator dead_time", self.dead_time, unit="s")
-        d = round(delay / self.dt)
-        if abs(delay - d * self.dt) > 1e-9 * max(1.0, delay) or d > 1000:
-            raise ConfigurationError(
-                f"estimator dead_time must be a whole multiple d * dt of the sample time dt = {self.dt} s "
-                f"with 0 <= d <= 1000, got {self.dead_time!r} s"
-            )
+        d = v.samples("estimator dead_time", self.dead_time, self.dt, most=MAX_DEAD_TIME_SAMPLES)
         put(self, "dead_time", d * self.dt)
         put(self, "tether_length", v.positive("tether_length", self.tether_length, unit="m"))
         put(self, "initial_wind_speed", v.nonnegative("initial_wind_speed", self.initial_wind_speed, unit="m/s"))
@@ -154,7 +148,7 @@ class DynamicEstimatorConfig:
     @property
     def delay_samples(self) -> int:
         """The dead time in samples."""
-        return round(self.dead_time / self.dt)
+        return v.samples("estimator dead_time", self.dead_time, self.dt)
 
     def replace(self, **changes: Any) -> DynamicEstimatorConfig:
         """A copy with some fields changed (validated again)."""

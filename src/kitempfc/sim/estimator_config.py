@@ -13,6 +13,9 @@ from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import wind_components
 
+#: Longest dead time of the filters' command buffers [samples].
+MAX_DEAD_TIME_SAMPLES = 1000
+
 __all__ = ["CHANNELS", "FilterUpdate", "KalmanEstimatorConfig", "model_airspeed"]
 
 #: Channels of the filter's measurement vector, in this order: ``(theta, phi, gamma)`` [rad], airspeed [m/s].
@@ -65,7 +68,7 @@ class KalmanEstimatorConfig:
         Initial standard deviation of the turn-rate bias [rad/s] > 0. Default 0.05.
     estimate_turn_bias : bool
         Add the turn-rate bias ``b`` to the state (``gamma_dot = u_gamma + b``). Default off.
-    input_delay : float
+    dead_time : float
         Known dead time of the steering input [s], a whole multiple ``d dt`` of ``dt`` with
         ``0 <= d <= 1000``: the command that acts over a sample is the one given ``d`` samples
         earlier; before the first commands arrive, 0 (straight flight, as
@@ -95,7 +98,7 @@ class KalmanEstimatorConfig:
     initial_sigma_wind: float = 3.0
     initial_sigma_bias: float = 0.05
     estimate_turn_bias: bool = False
-    input_delay: float = 0.0
+    dead_time: float = 0.0
     direction_time_constant: float = 5.0
     q_margin: float = 0.01
     tether_length: float = 100.0
@@ -118,14 +121,8 @@ class KalmanEstimatorConfig:
         if not isinstance(self.estimate_turn_bias, (bool, np.bool_)):
             raise ConfigurationError(f"estimate_turn_bias must be True or False, got {self.estimate_turn_bias!r}")
         put(self, "estimate_turn_bias", bool(self.estimate_turn_bias))
-        delay = v.nonnegative("estimator input_delay", self.input_delay, unit="s")
-        d = round(delay / self.dt)
-        if abs(delay - d * self.dt) > 1e-9 * max(1.0, delay) or d > 1000:
-            raise ConfigurationError(
-                f"estimator input_delay must be a whole multiple d * dt of the sample time dt = {self.dt} s "
-                f"with 0 <= d <= 1000, got {self.input_delay!r} s"
-            )
-        put(self, "input_delay", d * self.dt)
+        d = v.samples("estimator dead_time", self.dead_time, self.dt, most=MAX_DEAD_TIME_SAMPLES)
+        put(self, "dead_time", d * self.dt)
         put(
             self,
             "direction_time_constant",
@@ -155,8 +152,8 @@ class KalmanEstimatorConfig:
 
     @property
     def delay_samples(self) -> int:
-        """Dead time ``d = input_delay / dt`` in samples."""
-        return round(self.input_delay / self.dt)
+        """Dead time ``d = dead_time / dt`` in samples."""
+        return v.samples("estimator dead_time", self.dead_time, self.dt)
 
     @property
     def state_dim(self) -> int:

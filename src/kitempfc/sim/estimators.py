@@ -14,7 +14,7 @@ glide ratio ``E`` (:attr:`KalmanEstimatorConfig.glide_ratio`), reproduces the ki
 ``b`` [rad/s] an additive bias of the turn rate. Process model: the kinematic model of
 :mod:`kitempfc.system.model` integrated over one sample ``dt`` with classical RK4
 (:attr:`~KalmanEstimatorConfig.substeps` sub-steps) under the heading-rate command that acts on
-the kite over that sample (the controller's command ``input_delay / dt`` samples earlier, kept
+the kite over that sample (the controller's command ``dead_time / dt`` samples earlier, kept
 in a buffer), the wind vector ``w (cos psi, sin psi)`` with ``psi`` the low-passed direction of
 the measured ground wind, the measured tether length and reel rate; ``w`` and ``b`` are random
 walks. Discrete process noise ``Q_d = diag(q_i^2) dt`` from the spectral densities ``q_i`` of

@@ -120,7 +120,7 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
             horizon=CONTROLLER_HORIZON,
             dt=CONTROLLER_DT,
             u_gamma_max=U_GAMMA_MAX,
-            input_delay=setup.compensated_delay,
+            dead_time=setup.compensated_delay,
             tau_speed_bound=TAU_SPEED_BOUND,
             terminal_decrease=False,
             terminal_progress=False,
@@ -130,7 +130,7 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
         horizon=CONTROLLER_HORIZON,
         dt=CONTROLLER_DT,
         u_gamma_max=U_GAMMA_MAX,
-        input_delay=setup.compensated_delay,
+        dead_time=setup.compensated_delay,
         tau_speed_bound=TAU_SPEED_BOUND,
     )
 
@@ -164,7 +164,7 @@ def _paths(setup: RealisticSetup, kite: KiteParameters) -> tuple[Path, Path]:
     """
     size = setup.path_size
     a = size if setup.loops is Loops.UP else -size  # a < 0: the same curve flown the other way
-    kw: dict[str, Any] = {"kite": kite, "wind": (DESIGN_WIND, 0.0), "max_turn_rate": U_GAMMA_MAX}
+    kw: dict[str, Any] = {"kite": kite, "wind": (DESIGN_WIND, 0.0), "u_gamma_max": U_GAMMA_MAX}
     if setup.controller is ControllerVariant.DYNAMIC_STEERING:
         kw = {"kite": kite, "wind": (DESIGN_WIND, 0.0), "check_admissibility": False}
     out_path = lemniscate(h=setup.path_elevation, a=a, **kw)
@@ -232,7 +232,7 @@ def _plant(setup: RealisticSetup, kite: KiteParameters) -> tuple[KitePlant, Actu
     told = 1.0 + setup.turn_gain_error  # the steering map's turn gain, as the flight computer is told
     if setup.plant is PlantKind.STEERED_KINEMATIC:
         params = SteeringKiteParameters(glide_ratio=kite.glide_ratio, actuator=act)
-        law = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, V3_TURN_LAW.gravity, V3_TURN_LAW.delay_s)
+        law = TurnLaw(told * V3_TURN_LAW.gain, V3_TURN_LAW.offset, V3_TURN_LAW.gravity, V3_TURN_LAW.dead_time)
         smap = None if steered else SteeringMap(law, STEERING_LIMIT)
         return SteeringKitePlant(params, steering_map=smap), IdealActuator()
     pm = PointMassParameters(actuator=act, depower_reel_rate=DEPOWER_REEL_RATE)
@@ -252,7 +252,7 @@ def estimator_config(setup: RealisticSetup, kite: KiteParameters) -> KalmanEstim
         sigma_q=max(setup.noise_sigma, 1e-3),
         process_q=(0.005, 0.005, 0.05),
         process_wind=0.3,
-        input_delay=setup.compensated_delay,
+        dead_time=setup.compensated_delay,
         tether_length=setup.tether_length,
     )
 
@@ -266,7 +266,7 @@ def dynamic_estimator_config(setup: RealisticSetup, kite: KiteParameters, config
         model=model,
         glide_ratio=kite.glide_ratio,
         dt=config.dt,
-        dead_time=config.input_delay,
+        dead_time=config.dead_time,
         tether_length=setup.tether_length,
         initial_wind_speed=(1.0 + setup.wind_guess_error) * setup.wind_speed,
         sigma_q=(max(setup.noise_sigma, 1e-3),) * 3,

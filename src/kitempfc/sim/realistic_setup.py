@@ -287,7 +287,7 @@ class RealisticSetup:
         """The dead time [s] compensated by controller and filter: the dead time they are told,
         ``(1 + dead_time_error) dead_time``, to the nearest sample, ties up."""
         told = (1.0 + self.dead_time_error) * self.dead_time
-        return round(math.floor(told / CONTROLLER_DT + 0.5 + 1e-9) * CONTROLLER_DT, 12)
+        return round(v.samples("told dead_time", told, CONTROLLER_DT, exact=False) * CONTROLLER_DT, 12)
 
 
 # ------------------------------------------------------------------------------------------------ pieces

@@ -62,7 +62,7 @@ class Path:
       ``|phi_ref| < pi/2``, and the path is periodic;
     * Assumption 4 (input admissibility): flown at the nominal speed ``s`` of
       ``kite`` in ``wind``, the required turn rate ``|d gamma_ref/dt|`` stays
-      within ``max_turn_rate`` and the speed is positive.
+      within ``u_gamma_max`` and the speed is positive.
 
     A violation raises :class:`~kitempfc.errors.PathAssumptionError` naming
     the assumption and the ``tau`` where it fails.
@@ -76,7 +76,7 @@ class Path:
         Kite used for the Assumption 4 check (default :class:`KiteParameters`).
     wind : (float, float)
         Wind vector [m/s] for the Assumption 4 check. Default ``(10, 0)``.
-    max_turn_rate : float
+    u_gamma_max : float
         Steering limit :math:`u_\\gamma^{max}` [rad/s] for the Assumption 4 check, > 0.
         Default 20 (the paper's eq. 12, :attr:`kitempfc.MPFCConfig.u_gamma_max`).
     check_admissibility : bool
@@ -90,7 +90,7 @@ class Path:
         *,
         kite: KiteParameters | None = None,
         wind: tuple[float, float] = (10.0, 0.0),
-        max_turn_rate: float = 20.0,
+        u_gamma_max: float = 20.0,
         check_admissibility: bool = True,
     ) -> None:
         if not isinstance(family, PathFamily):
@@ -118,11 +118,11 @@ class Path:
         self.kite = kite if kite is not None else KiteParameters()
         wv = v.vector("path wind (v_x, v_y) [m/s]", wind, 2)
         self.wind = (float(wv[0]), float(wv[1]))
-        self.max_turn_rate = v.positive("max_turn_rate u_gamma_max", max_turn_rate, unit="rad/s")
+        self.u_gamma_max = v.positive("u_gamma_max", u_gamma_max, unit="rad/s")
         self._check_regular_and_inside()
         self._build_unwrapping()
         if check_admissibility:
-            self.check_admissibility(self.kite, self.wind, max_turn_rate=self.max_turn_rate)
+            self.check_admissibility(self.kite, self.wind, u_gamma_max=self.u_gamma_max)
 
     # ------------------------------------------------------------------ basic
     @property
@@ -142,7 +142,7 @@ class Path:
             if key not in params:
                 raise ConfigurationError(f"path {self.name!r} has no parameter {key!r}; it has {tuple(params)}")
             params[key] = val
-        return Path(self.family, params, kite=self.kite, wind=self.wind, max_turn_rate=self.max_turn_rate)
+        return Path(self.family, params, kite=self.kite, wind=self.wind, u_gamma_max=self.u_gamma_max)
 
     def __repr__(self) -> str:
         ps = ", ".join(f"{k}={val:.6g}" for k, val in self.parameters.items())
@@ -313,9 +313,9 @@ class Path:
         reel_rate: float = 0.0,
         tether_length: float | None = None,
         *,
-        max_turn_rate: float | None = None,
+        u_gamma_max: float | None = None,
     ) -> None:
-        """Check Assumption 4 for ``kite`` flying the path in ``wind`` with turn rates up to ``max_turn_rate``.
+        """Check Assumption 4 for ``kite`` flying the path in ``wind`` with turn rates up to ``u_gamma_max``.
 
         The path is flown on the reference (zero error) at the model speed
         ``s(q_ref(tau))``; the virtual point then moves at
@@ -326,11 +326,11 @@ class Path:
         ------
         PathAssumptionError
             If the speed is not positive or the turn rate exceeds
-            ``max_turn_rate`` [rad/s] (default: the path's) somewhere.
+            ``u_gamma_max`` [rad/s] (default: the path's) somewhere.
         """
         if not isinstance(kite, KiteParameters):
             raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {kite!r} ({type(kite).__name__})")
-        limit = self.max_turn_rate if max_turn_rate is None else v.positive("max_turn_rate", max_turn_rate)
+        limit = self.u_gamma_max if u_gamma_max is None else v.positive("u_gamma_max", u_gamma_max)
         length = kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
         wv = v.vector("wind (v_x, v_y) [m/s]", wind, 2)
         z = v.finite("reel_rate", reel_rate, unit="m/s")
@@ -396,7 +396,7 @@ def lemniscate(h: float = math.pi / 6, a: float = 0.2, **kwargs: Any) -> Path:
     a : float
         Size parameter [rad]. Paper: 0.2.
     **kwargs
-        Passed to :class:`Path` (``kite``, ``wind``, ``max_turn_rate``, ``check_admissibility``).
+        Passed to :class:`Path` (``kite``, ``wind``, ``u_gamma_max``, ``check_admissibility``).
     """
     return Path(_LEMNISCATE, {"h": h, "a": a}, **kwargs)
 

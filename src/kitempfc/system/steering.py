@@ -66,7 +66,7 @@ class TurnLaw:
     r"""The turn-rate law :math:`\dot\gamma = c_1 v_a\delta + c_0 v_a + c_2 g\cos\vartheta\sin\gamma/v_k`.
 
     ``gain`` :math:`c_1` [rad/m] (> 0), ``offset`` :math:`c_0` [rad/m], ``gravity`` :math:`c_2` [-],
-    ``delay_s`` the dead time :math:`d` [s] of the steering signal the law was fitted on (the
+    ``dead_time`` the dead time :math:`d` [s] of the steering signal the law was fitted on (the
     :class:`~kitempfc.data.replay.IdentifiedLawPlant` applies it; the actuator of a
     :class:`SteeringKitePlant` has its own).
     """
@@ -74,14 +74,14 @@ class TurnLaw:
     gain: float
     offset: float
     gravity: float
-    delay_s: float
+    dead_time: float
 
     def __post_init__(self) -> None:
         if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain > 0):
             raise ConfigurationError(f"turn-rate gain c1 must be finite and > 0 rad/m, got {self.gain!r}")
         v.finite("turn-rate offset c0", self.offset, unit="rad/m")
         v.finite("turn-rate gravity c2", self.gravity)
-        v.nonnegative("steering delay_s", self.delay_s, unit="s")
+        v.nonnegative("steering dead_time", self.dead_time, unit="s")
 
     def _free(self, airspeed: float, theta: float, gamma: float, kite_speed: float) -> float:
         """The part of the rate that does not depend on the steering [rad/s]."""
@@ -101,7 +101,7 @@ class TurnLaw:
 
 #: The turn-rate law on the *actual* steering identified on cycles 1-10 of the V3 flight data
 #: (``docs/flight-data.md``: c1 = 0.179 rad/m, c0 = 0.0049 rad/m, c2 = 0.240; no dead time).
-V3_TURN_LAW = TurnLaw(gain=0.179, offset=0.0049, gravity=0.240, delay_s=0.0)
+V3_TURN_LAW = TurnLaw(gain=0.179, offset=0.0049, gravity=0.240, dead_time=0.0)
 
 
 @dataclass(frozen=True)
