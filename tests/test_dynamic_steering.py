@@ -131,9 +131,7 @@ def test_the_path_check_uses_the_steering_authority() -> None:
 @pytest.fixture(scope="module")
 def controller() -> k.MPFController:
     model = DynamicSteeringModel()
-    cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False
-    )
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False)
     return k.MPFController(PATH, KITE, cfg)
 
 
@@ -173,9 +171,7 @@ def test_flies_the_point_mass_through_the_v3_actuator() -> None:
     act = k.SteeringActuatorParameters(dead_time=1.0, limit=0.35, rate_limit=0.26, time_constant=0.0)
     plant = k.PointMassKitePlant(k.PointMassParameters(actuator=act))
     model = DynamicSteeringModel()
-    cfg = k.MPFCConfig(
-        horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False
-    )
+    cfg = k.MPFCConfig(horizon=10, dt=0.2, dead_time=1.0, model=model, terminal_decrease=False, terminal_progress=False)
     ctrl = k.MPFController(PATH, KITE, cfg)
     tau0 = math.pi / 2
     q0 = PATH.reference(tau0) + np.array([0.02, 0.0, 0.0])
