@@ -84,8 +84,8 @@ def test_pieces_of_the_loop() -> None:
     loop = build_loop(setup)
     assert isinstance(loop.plant, PointMassKitePlant)
     assert isinstance(loop.wind, MannTurbulence) and loop.wind.seed == setup.seeds[0]
-    assert loop.controller.config.dead_time == pytest.approx(1.0)
-    assert loop.controller.config.u_gamma_max == U_GAMMA_MAX
+    assert loop.config.dead_time == pytest.approx(1.0)
+    assert loop.config.u_gamma_max == U_GAMMA_MAX
     # the filter starts 30 % off the true wind
     assert loop.estimator.config.initial_wind_speed == pytest.approx(13.0)
     assert [p.name for p in loop.phases] == ["reel-out"]

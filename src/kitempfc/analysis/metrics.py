@@ -453,9 +453,15 @@ def _energy(result: SimulationResult, dt: float) -> tuple[float, float, float, f
 
 
 def distance_series(result: SimulationResult) -> NDArray[np.float64]:
-    """Geometric distance to the active path for every sample of ``result``."""
-    starts = [*list(result.phase_starts()), result.t.size]
-    dist = np.empty(result.t.size)
+    """Geometric distance to the path flown for every sample of ``result``: the active phase's, or the
+    fallback its controller flew instead (``result.fallback_path``)."""
+    n = result.t.size
+    flown = result.fallback_path if result.fallback_path.size == n else np.full(n, -1, dtype=np.int64)
+    change = (np.diff(result.phase) != 0) | (np.diff(flown) != 0)
+    starts = [0, *(np.flatnonzero(change) + 1).tolist(), n] if n else [0]
+    dist = np.empty(n)
     for a, b in itertools.pairwise(starts):
-        dist[a:b] = geometric_distance(result.q[a:b], result.phases[int(result.phase[a])].path)
+        i = int(flown[a])
+        path = result.phases[int(result.phase[a])].path if i < 0 else result.fallback_paths[i]
+        dist[a:b] = geometric_distance(result.q[a:b], path)
     return dist

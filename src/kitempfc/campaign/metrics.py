@@ -22,7 +22,9 @@ finite or has ``u_tau < 0`` or ``|u_gamma| > u_gamma_max``), ``wind_estimated_fi
 speed [m/s] of the wind the controller is told at the end) and the smoothness of the steering
 command ``u_1`` at the controller samples: ``command_sign_changes_per_s`` (changes of its sign per
 second), ``command_variation_per_s`` (its total variation per second, in its unit per second) and
-``command_at_bound_share`` (the share of samples at ``|u_1| >= (1 - 1e-6) u_max``).
+``command_at_bound_share`` (the share of samples at ``|u_1| >= (1 - 1e-6) u_max``);
+``fallback_path_share`` (the share of steps flown on a fallback path of the controller's path
+supervisor, whose distances are then to the fallback flown).
 """
 
 from __future__ import annotations
@@ -111,6 +113,7 @@ ROBUSTNESS_METRICS = (
     "command_sign_changes_per_s",
     "command_variation_per_s",
     "command_at_bound_share",
+    "fallback_path_share",
 )
 #: Every metric name.
 METRICS: tuple[str, ...] = _RUN_METRICS + _OWN + FAULT_METRICS + ROBUSTNESS_METRICS
@@ -215,6 +218,8 @@ def robustness_metrics(
     u1 = u1[np.isfinite(u1)]
     span = max(duration, 1e-9)
     at_bound = float(np.mean(np.abs(u1) >= (1.0 - 1e-6) * u_gamma_max)) if u1.size else math.nan
+    flown = result.fallback_path
+    fallback_share = float(np.mean(flown >= 0)) if flown.size == result.t.size and flown.size else 0.0
     return {
         "converged": float(converged),
         "max_distance_after_convergence": float(np.max(d_conv)) if d_conv.size else math.nan,
@@ -225,6 +230,7 @@ def robustness_metrics(
         "command_sign_changes_per_s": float(np.sum(np.diff(np.sign(u1)) != 0)) / span,
         "command_variation_per_s": float(np.sum(np.abs(np.diff(u1)))) / span,
         "command_at_bound_share": at_bound,
+        "fallback_path_share": fallback_share,
     }
 
 

@@ -110,6 +110,9 @@ class StepResult:
     plan : PlanDiagnostics or None
         A predictive controller's plan (predictions, cost, terminal constraints); ``None``
         for a controller without one.
+    path : Path or None
+        The path this step followed when a supervisor flies another one than the path set (a
+        fallback path, :mod:`kitempfc.control.wind_frame` in the ground frame); ``None``: the path set.
     """
 
     u: NDArray[np.float64]
@@ -123,6 +126,7 @@ class StepResult:
     tau_rate: float | None = None
     events: tuple[StepEvent, ...] = ()
     plan: PlanDiagnostics | None = None
+    path: Path | None = None
 
 
 class FallbackPolicy(Protocol):

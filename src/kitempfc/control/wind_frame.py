@@ -24,7 +24,15 @@ on the upwind side). :class:`WindFrameController` wraps a path-following control
   Without an admissible fallback the path followed is kept and the event says so.
 
 ``PathFrame.GROUND`` keeps the ground frame (the controller as it is) and only re-checks and
-falls back.
+falls back: the path supervisor of a controller flown in the ground frame.
+
+The check is the turn-rate check of the paper by default; ``check`` replaces it, e.g. with the
+check of a prediction model's own turn authority (:class:`ModelPathCheck`: the steering the
+dynamic steering model needs within its range). ``fallback_paths`` may be a function of the
+nominal path, so that every path of a schedule (reel-out, reel-in) has its own fallbacks; a
+nominal path the controller refuses when it is set is flown on its first admissible fallback,
+and ``restore_after`` keeps a fallback until the nominal has passed the check that long (no
+switching back and forth in a gusty wind at the bound).
 """
 
 from __future__ import annotations
@@ -32,8 +40,9 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,7 +54,48 @@ from ..system.paths import Path
 from ..system.plants import InputKind
 from .types import PathFollowingController, StepEvent, StepEventKind, StepResult
 
-__all__ = ["PathFrame", "WindFrameController", "WindFrameOptions"]
+if TYPE_CHECKING:
+    from ..ocp.config import MPFCConfig
+    from ..ocp.models import PredictionModel
+
+__all__ = ["ModelPathCheck", "PathCheck", "PathFrame", "WindFrameController", "WindFrameOptions"]
+
+
+class PathCheck(Protocol):
+    """Assumption 4 for a path in a wind: returns if the controller can fly it, else raises
+    :class:`~kitempfc.errors.PathAssumptionError` saying where and why."""
+
+    def __call__(self, path: Path, wind: tuple[float, float], reel_rate: float, tether_length: float) -> None:
+        """Check ``path`` in ``wind`` [m/s] at ``reel_rate`` [m/s] and ``tether_length`` [m]."""
+        ...
+
+
+@dataclass(frozen=True)
+class TurnRateCheck:
+    """The paper's check: a positive speed and a turn rate within ``u_gamma_max`` [rad/s] for ``kite``."""
+
+    kite: KiteParameters
+    u_gamma_max: float
+
+    def __call__(self, path: Path, wind: tuple[float, float], reel_rate: float, tether_length: float) -> None:
+        path.check_admissibility(self.kite, wind, reel_rate, tether_length, u_gamma_max=self.u_gamma_max)
+
+
+@dataclass(frozen=True)
+class ModelPathCheck:
+    """The check of a prediction model (:meth:`~kitempfc.ocp.models.PredictionModel.check_path`) for
+    ``kite`` and ``config``: for the dynamic steering model, the steering within its range."""
+
+    model: PredictionModel
+    kite: KiteParameters
+    config: MPFCConfig
+
+    def __call__(self, path: Path, wind: tuple[float, float], reel_rate: float, tether_length: float) -> None:
+        self.model.check_path(path, self.kite, self.config, wind=wind, reel_rate=reel_rate, tether_length=tether_length)
+
+
+#: Fallback paths: a fixed sequence, or the fallbacks of each nominal path.
+FallbackPaths = Sequence[Path] | Callable[[Path], Sequence[Path]]
 
 
 class PathFrame(enum.Enum):
@@ -78,6 +128,9 @@ class WindFrameOptions:
         Step [m] (> 0) of the tether length. Default 1 m.
     reel_rate_resolution : float
         Step [m/s] (> 0) of the reel rate. Default 0.05 m/s.
+    restore_after : float
+        Time [s] (>= 0) the nominal path must pass the check, at every step, before it is
+        flown again instead of a fallback. Default 0: at the first step it passes.
     """
 
     frame: PathFrame = PathFrame.WIND
@@ -86,6 +139,7 @@ class WindFrameOptions:
     direction_resolution: float = math.radians(1.0)
     length_resolution: float = 1.0
     reel_rate_resolution: float = 0.05
+    restore_after: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.frame, PathFrame):
@@ -102,6 +156,7 @@ class WindFrameOptions:
         put(self, "direction_resolution", v.positive("direction_resolution", self.direction_resolution, unit="rad"))
         put(self, "length_resolution", v.positive("length_resolution", self.length_resolution, unit="m"))
         put(self, "reel_rate_resolution", v.positive("reel_rate_resolution", self.reel_rate_resolution, unit="m/s"))
+        put(self, "restore_after", v.nonnegative("restore_after", self.restore_after, unit="s"))
 
 
 _Key = tuple[int, int, int, int, int]
@@ -116,10 +171,16 @@ class WindFrameController:
     controller : PathFollowingController
         The controller (built for the path's family); this wrapper owns it from now on.
     options : WindFrameOptions, optional
-    fallback_paths : sequence of Path
+    fallback_paths : sequence of Path, or a function of the nominal path giving them
         Paths of the controller's family tried in order when the path followed fails
         Assumption 4 in the current wind (e.g. the same lemniscate at a lower elevation,
-        where the kite is faster). Each must pass the controller's own check in its wind.
+        where the kite is faster, or wider). Each must pass ``check`` in its wind.
+    check : PathCheck, optional
+        The admissibility check; default the paper's turn-rate check with the controller's
+        ``u_gamma_max`` (:class:`TurnRateCheck`).
+    path : Path, optional
+        The nominal path, when the controller was built on one of its fallbacks because the
+        nominal one is not admissible at the start; default the controller's path.
     """
 
     def __init__(
@@ -127,7 +188,9 @@ class WindFrameController:
         controller: PathFollowingController,
         options: WindFrameOptions | None = None,
         *,
-        fallback_paths: Sequence[Path] = (),
+        fallback_paths: FallbackPaths = (),
+        check: PathCheck | None = None,
+        path: Path | None = None,
     ) -> None:
         if not isinstance(controller, PathFollowingController):
             raise ConfigurationError(
@@ -136,24 +199,52 @@ class WindFrameController:
             )
         if options is not None and not isinstance(options, WindFrameOptions):
             raise ConfigurationError(f"options must be a WindFrameOptions, got {type(options).__name__}")
-        if isinstance(fallback_paths, Path) or not isinstance(fallback_paths, Sequence):
+        if check is not None and not callable(check):
+            raise ConfigurationError(f"check must be a PathCheck (path, wind, reel_rate, tether_length), got {check!r}")
+        if path is not None and (not isinstance(path, Path) or path.family is not controller.path.family):
+            raise ConfigurationError(
+                f"path must be a Path of the controller's family {controller.path.family.name!r}, got {path!r}"
+            )
+        self.controller = controller
+        self.options = options if options is not None else WindFrameOptions()
+        self._check: PathCheck = check if check is not None else TurnRateCheck(controller.kite, controller.u_gamma_max)
+        self._fallbacks_of: dict[Path, tuple[Path, ...]] = {}  # nominal path -> its checked fallbacks
+        self._make_fallbacks: Callable[[Path], Sequence[Path]]
+        if callable(fallback_paths):
+            self._make_fallbacks = fallback_paths
+        elif isinstance(fallback_paths, Path) or not isinstance(fallback_paths, Sequence):
             raise ConfigurationError(f"fallback_paths must be a sequence of Path, got {fallback_paths!r}")
-        family = controller.path.family
-        for i, fb in enumerate(fallback_paths):
+        else:
+            fixed = self._checked_fallbacks(tuple(fallback_paths))
+            self._make_fallbacks = lambda nominal: fixed
+        self._nominal = controller.path if path is None else path
+        self._admissible: dict[tuple[Path, _Key], str] = {}  # (path, rounded conditions) -> "" or why not
+        self._psi: float | None = None
+        self._nominal_ok: bool | None = None
+        self._ok_steps = 0  # steps in a row the nominal path has passed the check
+        self._stuck = False  # no admissible path at the last check
+        self._phi_span: dict[Path, tuple[float, float]] = {}  # azimuth range [rad] of a path
+
+    def _checked_fallbacks(self, paths: tuple[Path, ...]) -> tuple[Path, ...]:
+        family = self.controller.path.family
+        for i, fb in enumerate(paths):
             if not isinstance(fb, Path) or fb.family is not family:
                 raise ConfigurationError(
                     f"fallback_paths[{i}] must be a Path of the controller's family {family.name!r}, got {fb!r}"
                 )
-            fb.check_admissibility(controller.kite, fb.wind, u_gamma_max=controller.u_gamma_max)
-        self.controller = controller
-        self.options = options if options is not None else WindFrameOptions()
-        self.fallback_paths = tuple(fallback_paths)
-        self._nominal = controller.path
-        self._admissible: dict[tuple[Path, _Key], str] = {}  # (path, rounded conditions) -> "" or why not
-        self._psi: float | None = None
-        self._nominal_ok: bool | None = None
-        self._stuck = False  # no admissible path at the last check
-        self._phi_span: dict[Path, tuple[float, float]] = {}  # azimuth range [rad] of a path
+            self._check(fb, fb.wind, 0.0, self.kite.tether_length)
+        return paths
+
+    @property
+    def fallback_paths(self) -> tuple[Path, ...]:
+        """The fallbacks of the nominal path, in the order they are tried."""
+        return self._fallbacks(self._nominal)
+
+    def _fallbacks(self, nominal: Path) -> tuple[Path, ...]:
+        out = self._fallbacks_of.get(nominal)
+        if out is None:
+            out = self._fallbacks_of[nominal] = self._checked_fallbacks(tuple(self._make_fallbacks(nominal)))
+        return out
 
     # ------------------------------------------------------------- protocol
     @property
@@ -197,20 +288,40 @@ class WindFrameController:
         return self._psi
 
     def reset(self, tau: float | None = None) -> None:
-        """Reset the controller, the wind direction and fly the path (not a fallback) again."""
+        """Reset the controller, the wind direction and fly the path (not a fallback, if the controller
+        takes it) again."""
         if self.controller.path is not self._nominal:
-            self.controller.set_path(self._nominal)
+            self._fly(self._nominal)
         self.controller.reset(tau)
         self._psi = None
         self._nominal_ok = None
+        self._ok_steps = 0
         self._stuck = False
 
     def set_path(self, path: Path) -> None:
-        """Follow ``path`` (same family; the controller's rules); it is re-checked at the next step."""
-        self.controller.set_path(path)
+        """Follow ``path`` (same family; the controller's rules); it is re-checked at the next step.
+
+        If the controller refuses it (:class:`~kitempfc.errors.PathAssumptionError`), its first
+        fallback the controller takes is flown; the error is raised only if it takes none.
+        """
         if path is not self._nominal:
             self._nominal = path
             self._nominal_ok = None
+            self._ok_steps = 0
+        self._fly(path)
+
+    def _fly(self, path: Path) -> None:
+        """Set ``path`` on the controller, or else the first of its fallbacks the controller takes."""
+        try:
+            self.controller.set_path(path)
+        except PathAssumptionError:
+            for fb in self._fallbacks(path):
+                try:
+                    self.controller.set_path(fb)
+                except PathAssumptionError:
+                    continue
+                return
+            raise
 
     # ----------------------------------------------------------------- step
     def step(
@@ -254,6 +365,8 @@ class WindFrameController:
         if kite_speed is not None:
             kwargs["kite_speed"] = kite_speed
         res = self.controller.step(np.array([qv[0], phi, qv[2]]), wind=w_frame, tether_length=L, reel_rate=z, **kwargs)
+        if self.options.frame is PathFrame.GROUND and self.controller.path is not self._nominal:
+            res = dataclasses.replace(res, path=self.controller.path)
         if psi == 0.0 and not events:
             return res
         plan = res.plan
@@ -307,9 +420,7 @@ class WindFrameController:
         why = self._outside_q(path, psi)
         if not why:
             try:
-                path.check_admissibility(
-                    self.kite, wind, key[4] * o.reel_rate_resolution, L, u_gamma_max=self.controller.u_gamma_max
-                )
+                self._check(path, wind, key[4] * o.reel_rate_resolution, L)
             except PathAssumptionError as exc:
                 why = str(exc)
         self._admissible[(path, key)] = why
@@ -338,16 +449,23 @@ class WindFrameController:
         ctrl = self.controller
         events: list[StepEvent] = []
         if not why:
+            self._ok_steps += 1
             if ctrl.path is not self._nominal:
-                ctrl.set_path(self._nominal)
+                if self._ok_steps * self.dt < self.options.restore_after - 1e-9:
+                    return ()
+                try:
+                    ctrl.set_path(self._nominal)
+                except PathAssumptionError:  # the controller's own check (in the path's wind) refuses it
+                    return ()
                 events.append(StepEvent(StepEventKind.PATH_RESTORED, f"{self._nominal!r} is admissible again"))
             self._nominal_ok = True
             self._stuck = False
             return tuple(events)
+        self._ok_steps = 0
         if self._nominal_ok is not False:
             events.append(StepEvent(StepEventKind.PATH_INADMISSIBLE, why))
         self._nominal_ok = False
-        for i, fb in enumerate(self.fallback_paths):
+        for i, fb in enumerate(self._fallbacks(self._nominal)):
             if not self._why_not(fb, key):
                 self._stuck = False
                 if ctrl.path is not fb:
@@ -360,7 +478,8 @@ class WindFrameController:
             events.append(
                 StepEvent(
                     StepEventKind.NO_ADMISSIBLE_PATH,
-                    f"none of the {len(self.fallback_paths)} fallback path(s) is admissible either; {active} is kept",
+                    f"none of the {len(self._fallbacks(self._nominal))} fallback path(s) is admissible either; "
+                    f"{active} is kept",
                 )
             )
         return tuple(events)

@@ -237,6 +237,7 @@ _RUN_METRICS = (
     ("sign_changes_per_s", "command_sign_changes_per_s"),
     ("variation_per_s", "command_variation_per_s"),
     ("at_bound_share", "command_at_bound_share"),
+    ("fallback_path_share", "fallback_path_share"),
 )
 _COUNTS = frozenset({"crashed", "converged", "bad_commands", "aliasing", "stalled", "failures", "fallbacks"})
 #: Columns of the per-run table ``robustness_runs.csv``.
@@ -306,6 +307,7 @@ CELL_COLUMNS = (
     "solve_p99_ms",
     "sign_changes_per_s",
     "at_bound_share",
+    "fallback_path_runs",
 )
 
 
@@ -345,6 +347,7 @@ def summarize(cell_list: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list
                 "solve_p99_ms": _median(mine, "solve_p99_ms"),
                 "sign_changes_per_s": _median(mine, "sign_changes_per_s"),
                 "at_bound_share": _median(mine, "at_bound_share"),
+                "fallback_path_runs": sum(1 for r in mine if float(r.get("fallback_path_share", 0.0) or 0.0) > 0),
             }
         )
     return out

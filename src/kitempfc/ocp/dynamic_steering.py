@@ -358,20 +358,32 @@ class DynamicSteeringModel(PredictionModel):
                 f"use rk4_steps >= {need} or T_delta >= {0.5 * step:g} s"
             )
 
-    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
+    def check_path(
+        self,
+        path: Path,
+        kite: KiteParameters,
+        config: MPFCConfig,
+        *,
+        wind: tuple[float, float] | None = None,
+        reel_rate: float = 0.0,
+        tether_length: float | None = None,
+    ) -> None:
         """Assumption 4 with the turn authority of the steering: ``|delta| <= delta_max`` along the path.
 
-        In the path's wind at the kite's tether length, without reeling, at the massless speed
-        (:meth:`required_steering`). Raises :class:`~kitempfc.errors.PathAssumptionError` naming where and
-        how much if the steering exceeds ``delta_max`` or the crosswind exceeds the air-relative speed.
+        In ``wind`` [m/s] (default: the path's) at ``tether_length`` [m] (default: the kite's) and
+        ``reel_rate`` [m/s], at the massless speed (:meth:`required_steering`). Raises
+        :class:`~kitempfc.errors.PathAssumptionError` naming where and how much if the steering exceeds
+        ``delta_max`` or the crosswind exceeds the air-relative speed.
         """
-        tau, delta = self.required_steering(path, path.wind, kite.tether_length, 0.0, kite.glide_ratio)
+        w = path.wind if wind is None else wind
+        L = kite.tether_length if tether_length is None else tether_length
+        tau, delta = self.required_steering(path, w, L, reel_rate, kite.glide_ratio)
         bad = ~np.isfinite(delta)
         if np.any(bad):
             k = int(np.argmax(bad))
             raise PathAssumptionError(
                 f"path {path.name!r} violates Assumption 4 (input admissibility) for the dynamic steering model: at "
-                f"tau = {tau[k]:.6g} the crosswind exceeds the air-relative speed E (w_r - z) in wind {path.wind} m/s",
+                f"tau = {tau[k]:.6g} the crosswind exceeds the air-relative speed E (w_r - z) in wind {w} m/s",
                 assumption=4,
                 tau=float(tau[k]),
             )
@@ -380,7 +392,7 @@ class DynamicSteeringModel(PredictionModel):
             raise PathAssumptionError(
                 f"path {path.name!r} violates Assumption 4 (input admissibility) for the dynamic steering model: at "
                 f"tau = {tau[k]:.6g} it needs the steering {delta[k]:.4g}, beyond delta_max = {self.delta_max:g} "
-                f"(wind {path.wind} m/s, L = {kite.tether_length:g} m, E = {kite.glide_ratio:.4g})",
+                f"(wind {w} m/s, L = {L:g} m, z = {reel_rate:g} m/s, E = {kite.glide_ratio:.4g})",
                 assumption=4,
                 tau=float(tau[k]),
             )

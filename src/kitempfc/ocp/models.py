@@ -237,14 +237,26 @@ class PredictionModel(abc.ABC):
         constants); raises :class:`~kitempfc.errors.ConfigurationError` if not. The default accepts any."""
         return None
 
-    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
-        """Check that the model can fly ``path`` in its wind (Assumption 4 with the model's turn authority).
+    def check_path(
+        self,
+        path: Path,
+        kite: KiteParameters,
+        config: MPFCConfig,
+        *,
+        wind: tuple[float, float] | None = None,
+        reel_rate: float = 0.0,
+        tether_length: float | None = None,
+    ) -> None:
+        """Check that the model can fly ``path`` (Assumption 4 with the model's turn authority).
 
-        The default is the paper's check: a positive speed and a turn rate within
-        :attr:`MPFCConfig.u_gamma_max` at the kinematic speed. Raises
+        In ``wind`` [m/s] (default: the path's), at ``reel_rate`` [m/s] and ``tether_length`` [m]
+        (default: the kite's). The default is the paper's check: a positive speed and a turn rate
+        within :attr:`MPFCConfig.u_gamma_max` at the kinematic speed. Raises
         :class:`~kitempfc.errors.PathAssumptionError` if not.
         """
-        path.check_admissibility(kite, path.wind, u_gamma_max=config.u_gamma_max)
+        path.check_admissibility(
+            kite, path.wind if wind is None else wind, reel_rate, tether_length, u_gamma_max=config.u_gamma_max
+        )
 
     @abc.abstractmethod
     def tracker(self, config: MPFCConfig) -> ModelTracker:

@@ -32,8 +32,8 @@ import numpy as np
 
 from .. import _validate as v
 from ..control.mpfc import MPFController
-from ..control.wind_frame import PathFrame, WindFrameController, WindFrameOptions
-from ..errors import ConfigurationError
+from ..control.wind_frame import ModelPathCheck, PathFrame, WindFrameController, WindFrameOptions
+from ..errors import ConfigurationError, PathAssumptionError
 from ..ocp import DynamicSteeringModel, MPFCConfig
 from ..solvers import SolverOptions, SQPOptions
 from ..system.model import KiteParameters, wrap_angle
@@ -171,6 +171,55 @@ def _paths(setup: RealisticSetup, kite: KiteParameters) -> tuple[Path, Path]:
     if setup.reel_in_elevation == setup.path_elevation:
         return out_path, out_path
     return out_path, lemniscate(h=setup.reel_in_elevation, a=a, **kw)
+
+
+#: Fallback paths of the dynamic steering controller's supervisor: the lemniscate widened by these
+#: factors of ``a`` (a wider figure of eight turns slower: it needs less steering).
+FALLBACK_WIDTHS = (1.25, 1.5)
+#: How long [s] the nominal path must pass the supervisor's check before it is flown again.
+FALLBACK_RESTORE_AFTER = 10.0
+
+
+def fallback_paths(path: Path) -> tuple[Path, ...]:
+    """The supervisor's fallbacks of a lemniscate ``path``: the same one widened (:data:`FALLBACK_WIDTHS`).
+
+    Built in the path's wind for its kite, unchecked: the supervisor checks each with the
+    controller's model in the wind flown.
+    """
+    a = path.parameters["a"]
+    return tuple(
+        Path(path.family, {**path.parameters, "a": f * a}, kite=path.kite, wind=path.wind, check_admissibility=False)
+        for f in FALLBACK_WIDTHS
+    )
+
+
+def _supervised(nominal: Path, kite: KiteParameters, cfg: MPFCConfig, solver: SolverOptions) -> WindFrameController:
+    """The dynamic steering MPFC inside its path supervisor (ground frame): built on the first of the
+    nominal path and its fallbacks its model can fly in the path's wind (the nominal one, unless
+    the turn authority it is told is too small), re-checked in the estimated wind at every step."""
+    check = ModelPathCheck(cfg.model, kite, cfg)
+    made: dict[int, tuple[Path, tuple[Path, ...]]] = {}  # id of a nominal path -> (it, its fallbacks), made once
+
+    def fallbacks(path: Path) -> tuple[Path, ...]:
+        entry = made.get(id(path))
+        if entry is None:
+            entry = made[id(path)] = (path, fallback_paths(path))
+        return entry[1]
+
+    first = None
+    for candidate in (nominal, *fallbacks(nominal)):
+        try:
+            check(candidate, candidate.wind, 0.0, kite.tether_length)
+        except PathAssumptionError as exc:
+            why = exc
+            continue
+        first = candidate
+        break
+    if first is None:
+        raise why
+    mpfc = MPFController(first, kite, cfg, solver=solver)
+    options = WindFrameOptions(frame=PathFrame.GROUND, restore_after=FALLBACK_RESTORE_AFTER)
+    return WindFrameController(mpfc, options, fallback_paths=fallbacks, check=check, path=nominal)
 
 
 #: Pumping cycle [s]: reel-out, transition, reel-in, transition.
@@ -314,12 +363,16 @@ def build_loop(
     kite = _model_kite(setup)
     cfg = config if config is not None else controller_config(setup)
     out_path, in_path = _paths(setup, kite)
-    mpfc = MPFController(out_path, kite, cfg, solver=solver if solver is not None else SQPOptions())
-    controller: MPFController | WindFrameController = mpfc
+    options = solver if solver is not None else SQPOptions()
+    controller: MPFController | WindFrameController
     start_phi = 0.0
-    if setup.controller is ControllerVariant.WIND_FRAME:
-        controller = WindFrameController(mpfc, WindFrameOptions(frame=PathFrame.WIND))
+    if setup.controller is ControllerVariant.DYNAMIC_STEERING:
+        controller = _supervised(out_path, kite, cfg, options)
+    elif setup.controller is ControllerVariant.WIND_FRAME:
+        controller = WindFrameController(MPFController(out_path, kite, cfg, solver=options), WindFrameOptions())
         start_phi = setup.wind_direction  # the kite starts on the path turned with the wind
+    else:
+        controller = MPFController(out_path, kite, cfg, solver=options)
     plant, actuator = _plant(setup, _true_kite(setup))
     wind = _wind_field(setup)
     sensor = SensorChain(

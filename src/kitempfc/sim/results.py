@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _validate as v
+from ..control.types import StepEvent
 from ..errors import ConfigurationError
 from ..system.paths import Path
 
@@ -87,6 +88,12 @@ class SimulationResult:
     sampled : (K,) whether the controller ran at this step
     kite_speed, airspeed, tether_force, power, steering : (K,) the plant's outputs after each step
         (:class:`~kitempfc.system.plants.PlantState`; NaN where the plant does not model them)
+    fallback_path : (K,) index into ``fallback_paths`` of the path the controller flew instead of the
+        phase's (a path supervisor's fallback; the path errors ``e`` are then those to the fallback),
+        -1 where it flew the phase's path
+    fallback_paths : the fallback paths flown
+    events : the controller's step events with the time [s] of their step (path inadmissible, fallback
+        flown, path restored)
 
     Statistics, ``q_measured``, ``q_estimated``, ``wind_estimated`` and ``e_estimated``
     are held between controller samples; select the sampled rows with ``sampled``
@@ -126,6 +133,9 @@ class SimulationResult:
     tether_force: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
     power: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
     steering: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
+    fallback_path: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    fallback_paths: tuple[Path, ...] = ()
+    events: tuple[tuple[float, StepEvent], ...] = ()
 
     @property
     def dt(self) -> float:
@@ -186,6 +196,8 @@ class SimulationResult:
             col = getattr(self, name)
             if col.size == n and np.isfinite(col).any():
                 cols[name] = col
+        if self.fallback_path.size == n and np.any(self.fallback_path >= 0):
+            cols["fallback_path"] = self.fallback_path
         cols["status"] = np.array(self.status if len(self.status) == n else [""] * n, dtype=object)
         cols["fallback"] = np.array(self.fallback if len(self.fallback) == n else [""] * n, dtype=object)
         return cols

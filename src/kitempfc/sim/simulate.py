@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import _validate as v
-from ..control.types import ClosedLoopController, StepResult
+from ..control.types import ClosedLoopController, StepEvent, StepResult
 from ..errors import ConfigurationError, StateError
 from ..system.model import KiteParameters, check_state, speed
 from ..system.paths import Path, path_error
@@ -300,8 +300,11 @@ class _Log:
         self.u_applied = np.empty(n)
         self.sampled = np.zeros(n, dtype=bool)
         self.outputs = np.empty((n, len(PLANT_OUTPUTS)))
+        self.fallback_path = np.full(n, -1, dtype=np.int64)
+        self.fallback_paths: dict[int, tuple[int, Path]] = {}  # id -> (index, path)
         self.status: list[str] = []
         self.fallback: list[str] = []
+        self.events: list[tuple[float, StepEvent]] = []
 
     def record(
         self,
@@ -343,6 +346,11 @@ class _Log:
         self.wind_estimated[k] = est.wind
         self.e_estimated[k] = res.error
         self.u_applied[k] = u_applied
+        if res.path is not None:
+            entry = self.fallback_paths.get(id(res.path))
+            if entry is None:
+                entry = self.fallback_paths[id(res.path)] = (len(self.fallback_paths), res.path)
+            self.fallback_path[k] = entry[0]
 
     def result(
         self, setup: _Setup, phases: Sequence[Phase], wall: float, name: str, meta: dict[str, Any] | None
@@ -375,6 +383,9 @@ class _Log:
             e_estimated=self.e_estimated,
             u_gamma_applied=self.u_applied,
             sampled=self.sampled,
+            fallback_path=self.fallback_path,
+            fallback_paths=tuple(p for _, p in sorted(self.fallback_paths.values(), key=lambda e: e[0])),
+            events=tuple(self.events),
             **{name: self.outputs[:, i] for i, name in enumerate(PLANT_OUTPUTS)},
         )
 
@@ -435,6 +446,9 @@ def _run_loop(
             res = step(est.q, wind=est.wind, tether_length=est.L, reel_rate=est.z, **extra)
             command = res.u
             t_c = t
+            path = ph.path if res.path is None else res.path  # a supervisor may fly a fallback
+            if res.events:
+                log.events.extend((t, ev) for ev in res.events)
             if on_step is not None:
                 on_step(StepRecord(k, t, meas, est, res))
             tau = res.tau
