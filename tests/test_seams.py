@@ -263,7 +263,7 @@ def test_rate_limit_and_chain() -> None:
     [
         (lambda: DelayActuator(-1), r"delay samples must be an integer >= 0 .*got -1"),
         (lambda: DelayActuator(1.5), r"delay samples must be an integer >= 0 .*got 1\.5"),
-        (lambda: DelayActuator.of_duration(-0.1, 0.02), r"actuator delay must be >= 0 \(in s\), got -0\.1"),
+        (lambda: DelayActuator.of_duration(-0.1, 0.02), r"actuator dead_time must be >= 0 \(in s\), got -0\.1"),
         (lambda: GaussianNoiseSensor(sigma_q=math.nan), r"sigma_q\[theta\] must be finite \(in rad\), got nan"),
         (lambda: GaussianNoiseSensor(sigma_q=(0.1, -0.1, 0.1)), r"sigma_q\[phi\] must be >= 0 \(in rad\), got -0\.1"),
         (lambda: GaussianNoiseSensor(sigma_q=(0.1, 0.1)), r"sigma_q must be one number or three"),
