@@ -367,10 +367,8 @@ def _c_table(rows: list[dict[str, Any]]) -> list[str]:
     return [*out, "", *notes]
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark; print the table, write ``bench.json`` and ``bench.md`` to ``args.out``."""
-    quick = bool(getattr(args, "quick", False))
-    reps = 1 if quick else max(1, int(getattr(args, "reps", 3)))
+def _selection(args: argparse.Namespace, quick: bool) -> tuple[list[str], list[str]]:
+    """The scenarios and the configurations to bench, checked before any run."""
     scen = list(getattr(args, "scenarios", None) or (("nominal",) if quick else SCENARIO_NAMES))
     allowed = ("plain", "ipopt", "sqp", "sqp-pyloop", "sqp-coldipopt", "rti", "c")
     # "c" builds the C library (a minute per problem) and runs the C harness: on request only
@@ -380,6 +378,75 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"unknown bench configuration(s) {bad}; allowed: {', '.join(allowed)}")
     for scenario in scen:
         get_scenario(scenario)  # unknown names fail before any run
+    return scen, names
+
+
+def _bench_scenario(
+    scenario: str, names: list[str], reps: int, quick: bool, args: argparse.Namespace
+) -> list[dict[str, Any]]:
+    """The rows of one scenario, with the ratios to ``plain`` and RTI's error relative to SQP."""
+    sc = get_scenario(scenario)
+    duration = 2.0 if quick else (args.duration if getattr(args, "duration", None) else sc.duration)
+    configs = _configs(sc.config)
+    by: dict[str, dict[str, Any]] = {}
+    rows: list[dict[str, Any]] = []
+    for name in names:
+        row = _bench_one(name, configs[name], scenario, duration, 1 if name == "plain" else reps)
+        by[name] = row
+        rows.append(row)
+    if "plain" in by:
+        for row in by.values():
+            row["ratio_mean"] = by["plain"]["solve_warm"]["mean"] / row["solve_warm"]["mean"]
+            row["ratio_median"] = by["plain"]["solve_warm"]["median"] / row["solve_warm"]["median"]
+    if "rti" in by and "sqp" in by:
+        by["rti"]["rms_vs_sqp"] = by["rti"]["rms_error"] / by["sqp"]["rms_error"] - 1.0
+        by["rti"]["rms_after_5s_vs_sqp"] = by["rti"]["rms_error_after_5s"] / by["sqp"]["rms_error_after_5s"] - 1.0
+    return rows
+
+
+def _rti_line(r: dict[str, Any]) -> str:
+    """The summary line of one RTI row."""
+    rel = 100 * r.get("rms_vs_sqp", math.nan)
+    rel5 = 100 * r.get("rms_after_5s_vs_sqp", math.nan)
+    return (
+        f"- {r['scenario']}: RTI back-end step (feedback + preparation) mean "
+        f"{_fmt_us(r['rti_step_total']['mean'])} µs, median {_fmt_us(r['rti_step_total']['median'])} µs "
+        f"(controller-level step = solve_time: mean {_fmt_us(r['rti_controller_step']['mean'])} µs, "
+        f"median {_fmt_us(r['rti_controller_step']['median'])} µs, p99 "
+        f"{_fmt_us(r['rti_controller_step']['p99'])} µs); "
+        f"feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
+        f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
+        f"(after 5 s {rel5:+.1f} %); "
+        f"max input-bound violation: plan {r['u_violation_plan']:.2g}, applied {r['u_violation_applied']:.2g}; "
+        f"{r['rti_reinit_steps']} cold/re-initialisation steps (converged SQP) excluded from the RTI timings"
+    )
+
+
+def _extra_lines(
+    rows: list[dict[str, Any]],
+    floor: dict[str, Any],
+    load0: tuple[float, float, float],
+    load1: tuple[float, float, float],
+) -> list[str]:
+    """The lines below the table: RTI details, the compiled floor and the load average."""
+    extra = [_rti_line(r) for r in rows if r["config"] == "rti"]
+    if floor:
+        extra.append(
+            f"- floor (compiled, best of 5): linearise+condense {floor['prep_us']:.1f} µs, "
+            f"QP (DAQP) {floor['qp_us']:.1f} µs, expand {floor['expand_us']:.1f} µs "
+            f"-> {floor['per_iteration_us']:.1f} µs per SQP iteration; f, g, ∇f, ∇g alone "
+            f"{floor['f_g_derivatives_us']:.1f} µs; median {floor['median_iterations']:.0f} iterations "
+            f"-> floor {floor['floor_solve_us']:.0f} µs vs measured median {floor['measured_median_solve_us']:.0f} µs"
+        )
+    extra.append(f"- load average before {load0[0]:.2f}, after {load1[0]:.2f} ({os.cpu_count()} CPUs)")
+    return extra
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; print the table, write ``bench.json`` and ``bench.md`` to ``args.out``."""
+    quick = bool(getattr(args, "quick", False))
+    reps = 1 if quick else max(1, int(getattr(args, "reps", 3)))
+    scen, names = _selection(args, quick)
     target = ResultsDir(
         getattr(args, "out", "bench"), overwrite=bool(getattr(args, "overwrite", False)), command="bench"
     )
@@ -387,21 +454,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     rows: list[dict[str, Any]] = []
     for scenario in scen:
-        sc = get_scenario(scenario)
-        duration = 2.0 if quick else (args.duration if getattr(args, "duration", None) else sc.duration)
-        configs = _configs(sc.config)
-        by: dict[str, dict[str, Any]] = {}
-        for name in names:
-            row = _bench_one(name, configs[name], scenario, duration, 1 if name == "plain" else reps)
-            by[name] = row
-            rows.append(row)
-        if "plain" in by:
-            for row in by.values():
-                row["ratio_mean"] = by["plain"]["solve_warm"]["mean"] / row["solve_warm"]["mean"]
-                row["ratio_median"] = by["plain"]["solve_warm"]["median"] / row["solve_warm"]["median"]
-        if "rti" in by and "sqp" in by:
-            by["rti"]["rms_vs_sqp"] = by["rti"]["rms_error"] / by["sqp"]["rms_error"] - 1.0
-            by["rti"]["rms_after_5s_vs_sqp"] = by["rti"]["rms_error_after_5s"] / by["sqp"]["rms_error_after_5s"] - 1.0
+        rows += _bench_scenario(scenario, names, reps, quick, args)
     floor = _floor(200 if quick else 2000) if ("sqp" in names) else {}
     c_rows = (
         harness_rows(scen, 3 if quick else 11, 2.0 if quick else getattr(args, "duration", None))
@@ -422,32 +475,7 @@ def run(args: argparse.Namespace) -> int:
         "time_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
     }
     lines = _table(rows)
-    extra = []
-    for r in rows:
-        if r["config"] == "rti":
-            rel = 100 * r.get("rms_vs_sqp", math.nan)
-            rel5 = 100 * r.get("rms_after_5s_vs_sqp", math.nan)
-            extra.append(
-                f"- {r['scenario']}: RTI back-end step (feedback + preparation) mean "
-                f"{_fmt_us(r['rti_step_total']['mean'])} µs, median {_fmt_us(r['rti_step_total']['median'])} µs "
-                f"(controller-level step = solve_time: mean {_fmt_us(r['rti_controller_step']['mean'])} µs, "
-                f"median {_fmt_us(r['rti_controller_step']['median'])} µs, p99 "
-                f"{_fmt_us(r['rti_controller_step']['p99'])} µs); "
-                f"feedback mean {_fmt_us(r['feedback']['mean'])} µs, "
-                f"median {_fmt_us(r['feedback']['median'])} µs; RMS error vs sqp {rel:+.1f} % "
-                f"(after 5 s {rel5:+.1f} %); "
-                f"max input-bound violation: plan {r['u_violation_plan']:.2g}, applied {r['u_violation_applied']:.2g}; "
-                f"{r['rti_reinit_steps']} cold/re-initialisation steps (converged SQP) excluded from the RTI timings"
-            )
-    if floor:
-        extra.append(
-            f"- floor (compiled, best of 5): linearise+condense {floor['prep_us']:.1f} µs, "
-            f"QP (DAQP) {floor['qp_us']:.1f} µs, expand {floor['expand_us']:.1f} µs "
-            f"-> {floor['per_iteration_us']:.1f} µs per SQP iteration; f, g, ∇f, ∇g alone "
-            f"{floor['f_g_derivatives_us']:.1f} µs; median {floor['median_iterations']:.0f} iterations "
-            f"-> floor {floor['floor_solve_us']:.0f} µs vs measured median {floor['measured_median_solve_us']:.0f} µs"
-        )
-    extra.append(f"- load average before {load0[0]:.2f}, after {load1[0]:.2f} ({os.cpu_count()} CPUs)")
+    extra = _extra_lines(rows, floor, load0, load1)
     c_lines = _c_table(c_rows) if c_rows else []
     print("\n".join(lines))
     print("\n".join(extra))
