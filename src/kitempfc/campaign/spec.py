@@ -288,17 +288,8 @@ def _metrics(raw: Any) -> tuple[str, ...]:
     return tuple(raw)
 
 
-def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
-    """Validate ``data`` (a parsed TOML document) into a :class:`CampaignSpec`.
-
-    ``source`` is the spec's text, copied into the results directory; without it the text
-    is written from ``data``.
-    """
-    t = Table(data, "")
-    name = text("name", t.get("name"))
-    description = text("description", t.get("description", ""), empty=True)
-    realistic = parse_table(t.get("realistic"), "realistic") if t.has("realistic") else None
-    raw_ctrl = t.get("controllers")
+def _controllers(raw_ctrl: Any, realistic: Options | None) -> tuple[ControllerSpec, ...]:
+    """The ``[[controllers]]`` entries (a realistic spec without any flies the default controller)."""
     if realistic is not None and raw_ctrl is None:
         controllers: tuple[ControllerSpec, ...] = (default_controller(),)
     elif not isinstance(raw_ctrl, list) or not raw_ctrl:
@@ -311,13 +302,12 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
     labels = [c.label for c in controllers]
     if len(set(labels)) != len(labels):
         raise ConfigurationError(f"controllers: each name once (it labels the results), got {labels}")
-    if realistic is not None and t.has("setup"):
-        raise ConfigurationError(
-            "setup: a spec with [realistic] flies the realistic set-up; [setup] (a scenario's loop) is not allowed "
-            "with it; allowed: the set-up's fields in [realistic]"
-        )
-    setup = _setup(t.get("setup", {}))
-    vt = Table(t.get("vary", {}), "vary")
+    return controllers
+
+
+def _variations(raw: Any, realistic: Options | None, setup: SetupSpec) -> tuple[Variation, ...]:
+    """The ``[vary]`` table: one variation a target, the lists of one length, a path target only with a path."""
+    vt = Table(raw, "vary")
     fields = field_names() if realistic is not None else None
     variations = tuple(parse_variation(n, vt.get(n), realistic=fields) for n in sorted(vt.data))
     if realistic is not None:
@@ -332,8 +322,11 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
     for v in variations:
         if v.target.kind is TargetKind.PATH and setup.component(ComponentKind.PATH) is None:
             raise ConfigurationError(f"vary.{v.name} sets {v.target} but the spec has no setup.path")
-    samples = whole("samples", t.get("samples", 1), 1, MAX_RUNS)
-    dur_raw = t.get("duration")
+    return variations
+
+
+def _duration(dur_raw: Any) -> float | None:
+    """The top-level ``duration`` (``None`` where it is not given)."""
     duration = None
     if dur_raw is not None:
         duration = number("duration", dur_raw, rule=f"a finite number of seconds, 0 < S <= {MAX_DURATION:g}")
@@ -341,14 +334,12 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
             raise ConfigurationError(
                 f"duration must be a finite number of seconds, 0 < S <= {MAX_DURATION:g}, got {dur_raw!r}"
             )
-    series = t.get("series", False)
-    if not isinstance(series, bool):
-        raise ConfigurationError(f"series must be true or false, got {series!r}")
-    seed = whole("seed", t.get("seed", 0), 0, 2**63 - 1)
-    faults = FaultConfig.from_table(t.get("faults", {}), "faults")
-    output = text("output", t.get("output", f"results/campaign-{name}"))
-    metrics = _metrics(t.get("metrics"))
-    ct = Table(t.get("convergence", {}), "convergence")
+    return duration
+
+
+def _convergence(raw: Any) -> tuple[float, float]:
+    """The ``[convergence]`` table: ``tol`` (rad) and ``dwell`` (s)."""
+    ct = Table(raw, "convergence")
     tol = number(ct.k("tol"), ct.get("tol", DEFAULT_TOL), rule="a finite number of rad > 0")
     dwell = number(ct.k("dwell"), ct.get("dwell", DEFAULT_DWELL), rule="a finite number of seconds >= 0")
     if tol <= 0:
@@ -356,6 +347,37 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
     if dwell < 0:
         raise ConfigurationError(f"convergence.dwell must be a finite number of seconds >= 0, got {dwell!r}")
     ct.done(("tol", "dwell"))
+    return tol, dwell
+
+
+def parse_spec(data: Mapping[str, Any], *, source: str = "") -> CampaignSpec:
+    """Validate ``data`` (a parsed TOML document) into a :class:`CampaignSpec`.
+
+    ``source`` is the spec's text, copied into the results directory; without it the text
+    is written from ``data``.
+    """
+    t = Table(data, "")
+    name = text("name", t.get("name"))
+    description = text("description", t.get("description", ""), empty=True)
+    realistic = parse_table(t.get("realistic"), "realistic") if t.has("realistic") else None
+    controllers = _controllers(t.get("controllers"), realistic)
+    if realistic is not None and t.has("setup"):
+        raise ConfigurationError(
+            "setup: a spec with [realistic] flies the realistic set-up; [setup] (a scenario's loop) is not allowed "
+            "with it; allowed: the set-up's fields in [realistic]"
+        )
+    setup = _setup(t.get("setup", {}))
+    variations = _variations(t.get("vary", {}), realistic, setup)
+    samples = whole("samples", t.get("samples", 1), 1, MAX_RUNS)
+    duration = _duration(t.get("duration"))
+    series = t.get("series", False)
+    if not isinstance(series, bool):
+        raise ConfigurationError(f"series must be true or false, got {series!r}")
+    seed = whole("seed", t.get("seed", 0), 0, 2**63 - 1)
+    faults = FaultConfig.from_table(t.get("faults", {}), "faults")
+    output = text("output", t.get("output", f"results/campaign-{name}"))
+    metrics = _metrics(t.get("metrics"))
+    tol, dwell = _convergence(t.get("convergence", {}))
     t.done(TOP_LEVEL_KEYS)
     if realistic is not None:
         _check_realistic(realistic, controllers, duration)
