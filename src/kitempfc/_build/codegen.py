@@ -176,6 +176,27 @@ def _code_key(source: str, compiler: str, extra_flags: Sequence[str], name: str)
     return h.hexdigest()[:20]
 
 
+def _builder(compiler: str, source: str, extra_flags: Sequence[str]) -> Callable[[Path], None]:
+    """What builds ``source`` into the shared object at the path it is given (``RuntimeError`` if it fails)."""
+    before, after = build_flags(extra_flags)
+
+    def build(so_path: Path) -> None:
+        c_path = so_path.with_suffix(".c")
+        c_path.write_text(source)
+        proc = subprocess.run(
+            [compiler, *before, str(c_path), "-o", str(so_path), *after, "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        c_path.unlink()
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-400:])
+
+    return build
+
+
 def compile_functions(
     functions: Sequence[ca.Function],
     name: str,
@@ -231,23 +252,7 @@ def compile_functions(
     source = cg.dump() + extra_source
     key = _code_key(source, compiler, extra_flags, name)
     root = directory if directory is not None else cache_dir()
-
-    before, after = build_flags(extra_flags)
-
-    def build(so_path: Path) -> None:
-        c_path = so_path.with_suffix(".c")
-        c_path.write_text(source)
-        proc = subprocess.run(
-            [compiler, *before, str(c_path), "-o", str(so_path), *after, "-lm"],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            check=False,
-        )
-        c_path.unlink()
-        if proc.returncode != 0:
-            raise RuntimeError(proc.stderr[-400:])
-
+    build = _builder(compiler, source, extra_flags)
     try:
         got = obtain(root, key, f"{name}.so", build)
     except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
