@@ -165,6 +165,17 @@ def simulate(
         :class:`~kitempfc.sim.winch.ScheduledWinch`: the phase's reel rate.
     """
     setup = _setup(controller, q0, phases, wind, plant, tether_length, duration, sensor, estimator, actuator, dt)
+    winch_obj = _reset_loop(controller, setup, winch, tau0)
+    state = setup.plant.reset(setup.q0, setup.L0)
+    log = _Log(setup.n)
+    start = time.perf_counter()
+    _run_loop(controller, phases, setup, state, log, on_step, progress, winch_obj)
+    wall = time.perf_counter() - start
+    return log.result(setup, phases, wall, name, meta)
+
+
+def _reset_loop(controller: ClosedLoopController, setup: _Setup, winch: Winch | None, tau0: float | None) -> Winch:
+    """Check the winch (default :class:`ScheduledWinch`) and reset it, the controller and the components."""
     winch_obj: Winch = _component(
         "winch", winch, Winch, ScheduledWinch(), "reset() and reel_rate(t, scheduled, estimate)"
     )
@@ -176,12 +187,7 @@ def simulate(
     setup.sensor.reset()
     setup.estimator.reset()
     setup.actuator.reset()
-    state = setup.plant.reset(setup.q0, setup.L0)
-    log = _Log(setup.n)
-    start = time.perf_counter()
-    _run_loop(controller, phases, setup, state, log, on_step, progress, winch_obj)
-    wall = time.perf_counter() - start
-    return log.result(setup, phases, wall, name, meta)
+    return winch_obj
 
 
 @dataclass(frozen=True)
