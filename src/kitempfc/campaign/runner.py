@@ -163,6 +163,38 @@ def run_campaign(
             client.close()
 
 
+def _open_store(spec: CampaignSpec, store: CampaignStore, planned: tuple[PlannedRun, ...], resume: bool) -> None:
+    """Reopen the results directory of a resumed campaign, or create it with the manifest and the spec."""
+    if resume:
+        store.open_existing()
+    else:
+        store.create(
+            {
+                "spec_hash": spec.spec_hash,
+                "name": spec.name,
+                "planned_runs": len(planned),
+                "version": __version__,
+                "spec": spec.normalised(),
+            },
+            spec.source,
+        )
+
+
+def _progress_bar(spec: CampaignSpec, total: int, initial: int, progress: bool) -> Any:
+    """The campaign's progress bar on stderr (disabled without ``progress``)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        initial=initial,
+        desc=spec.name,
+        unit="run",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
+
+
 def _execute(
     spec: CampaignSpec,
     store: CampaignStore,
@@ -177,35 +209,13 @@ def _execute(
     t0: float,
 ) -> CampaignRun:
     """The body of :func:`run_campaign` once the arguments are checked and the scheduler reached."""
-    if resume:
-        store.open_existing()
-    else:
-        store.create(
-            {
-                "spec_hash": spec.spec_hash,
-                "name": spec.name,
-                "planned_runs": len(planned),
-                "version": __version__,
-                "spec": spec.normalised(),
-            },
-            spec.source,
-        )
+    _open_store(spec, store, planned, resume)
     done = store.done_run_ids()
     missing = [r for r in planned if r.run_id not in done]
     if missing:
         prepare(spec, tuple(missing))
     every = flush_every if flush_every is not None else min(50, max(1, len(planned) // 50))
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=len(planned),
-        initial=len(planned) - len(missing),
-        desc=spec.name,
-        unit="run",
-        disable=not progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
+    bar = _progress_bar(spec, len(planned), len(planned) - len(missing), progress)
     buffer: list[dict[str, Any]] = []
     failed = crashed = executed = 0
     last_flush = time.monotonic()
