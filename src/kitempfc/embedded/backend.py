@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConfigurationError, SolverError
 from ..ocp import OCP
-from ..solvers.base import BackendResult
+from ..solvers.base import BackendResult, warm_duals
 from ..solvers.registry import register_backend
 from ..solvers.sqp.backend import SQPBackend
 from ..solvers.sqp.options import SQPOptions
@@ -247,7 +247,8 @@ class CBackend:
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
         opts = self.options.sqp
-        warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
+        duals = warm_duals(lam_x0, lam_g0, enabled=self._use_duals)
+        warm = duals is not None
         cold_sqp = opts.cold_solver == "sqp" and opts.second_stage == "exact"
         max_iter = opts.max_iter if warm else (opts.cold_gn_iter if cold_sqp else opts.cold_max_iter)
         # as SQPBackend: with a second stage to go to, a warm run far from converged hands over early
@@ -255,9 +256,9 @@ class CBackend:
         np.copyto(self._w0, w0)
         np.copyto(self._p, p)
         lx = lg = None
-        if warm and lam_x0 is not None and lam_g0 is not None:
-            np.copyto(self._lx, lam_x0)
-            np.copyto(self._lg, lam_g0)
+        if duals is not None:
+            np.copyto(self._lx, duals[0])
+            np.copyto(self._lg, duals[1])
             lx, lg = self._lx, self._lg
         info = self._c.info
         code = self._c.lib.mpfc_solve(

@@ -12,7 +12,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Backend", "BackendResult"]
+__all__ = ["Backend", "BackendResult", "warm_duals"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,16 @@ class BackendResult:
     success: bool
     status: str
     iterations: int
+
+
+def warm_duals(
+    lam_x0: NDArray[np.float64] | None, lam_g0: NDArray[np.float64] | None, *, enabled: bool = True
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """``(lam_x0, lam_g0)`` if a solve starts warm from them: both given and warm starts ``enabled``
+    (the back end's ``config.warm_start``); ``None`` for a cold start."""
+    if enabled and lam_x0 is not None and lam_g0 is not None:
+        return lam_x0, lam_g0
+    return None
 
 
 class Backend(Protocol):

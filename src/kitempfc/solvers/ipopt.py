@@ -15,7 +15,7 @@ from .._build.casadi_support import SUCCESS_STATUSES, compile_nlpsol_oracle, mak
 from .._build.codegen import COMPILE_MODES, CompileMode, CompileReport
 from ..errors import ConfigurationError
 from ..ocp import OCP
-from .base import BackendResult
+from .base import BackendResult, warm_duals
 
 __all__ = ["IpoptBackend", "IpoptOptions"]
 
@@ -164,9 +164,9 @@ class IpoptBackend:
             "lbg": ocp.lbg,
             "ubg": ocp.ubg,
         }
-        if self._use_duals and lam_x0 is not None and lam_g0 is not None:
-            args["lam_x0"] = lam_x0
-            args["lam_g0"] = lam_g0
+        duals = warm_duals(lam_x0, lam_g0, enabled=self._use_duals)
+        if duals is not None:
+            args["lam_x0"], args["lam_g0"] = duals
         sol = self.solver(**args)
         stats = self.solver.stats()
         status = str(stats.get("return_status", "unknown"))

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from ..._build.codegen import CompileReport
 from ...errors import ConfigurationError
 from ...ocp import OCP
-from ..base import BackendResult
+from ..base import BackendResult, warm_duals
 from ..ipopt import IpoptBackend, IpoptOptions
 from .compiled import build_sqp
 from .convexify import Convexifier
@@ -192,7 +192,7 @@ class SQPBackend:
         lam_g0: NDArray[np.float64] | None,
     ) -> BackendResult:
         opts = self.options
-        warm = self._use_duals and lam_x0 is not None and lam_g0 is not None
+        warm = warm_duals(lam_x0, lam_g0, enabled=self._use_duals) is not None
         self._best.err = math.inf
         # cold_solver="sqp" needs the exact-Hessian stage; without it (RTI's re-initialisation, or
         # second_stage="none") the cold guesses go to IPOPT after cold_max_iter Gauss-Newton iterations

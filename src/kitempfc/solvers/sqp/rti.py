@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from ..._build.codegen import CompileReport
 from ...errors import ConfigurationError, SolverError
 from ...ocp import OCP
-from ..base import BackendResult
+from ..base import BackendResult, warm_duals
 from .backend import SQPBackend
 from .compiled import build_sqp
 from .options import RTIOptions
@@ -157,7 +157,7 @@ class RTIBackend:
     ) -> BackendResult:
         ws = self.workspace
         path = self._path_slice
-        cold = lam_x0 is None or lam_g0 is None or not self._prepared
+        cold = warm_duals(lam_x0, lam_g0) is None or not self._prepared
         if cold or p[path].tobytes() != self._p_prep[path].tobytes():
             # cold start, or a path switch (a jump, not a small perturbation): converge first
             t0 = time.perf_counter()
