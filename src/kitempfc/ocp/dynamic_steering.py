@@ -45,11 +45,10 @@ from .. import _validate as v
 from ..errors import ConfigurationError, PathAssumptionError
 from ..system.model import KiteParameters, wind_components
 from ..system.plants import InputKind
-from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, StepInputs
+from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, ProblemSettings, StepInputs
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..system.paths import Path
-    from .config import MPFCConfig
 
 __all__ = ["COEFFICIENTS", "GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
 
@@ -217,10 +216,10 @@ class DynamicSteeringModel(PredictionModel):
         }
         return {name: out[name] for name in self.parameter_names}
 
-    def input_bound(self, config: MPFCConfig) -> float:
+    def input_bound(self, config: ProblemSettings) -> float:
         return self.delta_max
 
-    def input_box(self, config: MPFCConfig) -> float:
+    def input_box(self, config: ProblemSettings) -> float:
         """The whole range 1: ``delta_max`` is a parameter of a row of its own (:meth:`stage_rows`)."""
         return 1.0
 
@@ -242,7 +241,7 @@ class DynamicSteeringModel(PredictionModel):
             + c["turn_bias"]
         )
 
-    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: ProblemSettings) -> Any:
         w_n, w_e, W = self._tangential(x, p)
         theta, chi, speed_u, delta = x[0], x[2], x[5], x[4]
         va = ca.sqrt(speed_u * speed_u + W * W)
@@ -278,7 +277,7 @@ class DynamicSteeringModel(PredictionModel):
         return ca.jtimes(self.output(x, p), x, xdot)
 
     def stage_rows(
-        self, U: list[Any], p: ParameterView, config: MPFCConfig
+        self, U: list[Any], p: ParameterView, config: ProblemSettings
     ) -> list[tuple[str, list[Any], float, float]]:
         c = p.model
         out = [("steering-range", [uk[1] / c["delta_max"] for uk in U], -1.0, 1.0)]
@@ -292,7 +291,7 @@ class DynamicSteeringModel(PredictionModel):
             prev = uk[1]
         return [*out, ("steering-rate", rows, -dt, dt)]
 
-    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: MPFCConfig) -> list[Any]:
+    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: ProblemSettings) -> list[Any]:
         out: list[Any] = []
         dt = config.dt
         c = p.model
@@ -345,7 +344,7 @@ class DynamicSteeringModel(PredictionModel):
         delta[~(u > np.abs(w_perp))] = np.nan
         return g.tau, delta
 
-    def check_config(self, config: MPFCConfig) -> None:
+    def check_config(self, config: ProblemSettings) -> None:
         """The lag ``T_delta`` at least half the RK4 step ``dt / rk4_steps``: a shorter lag makes the
         discretised steering oscillate or diverge (RK4 is stable on ``x' = -x/T`` up to ``h/T = 2.79``),
         and the plan with it."""
@@ -358,7 +357,7 @@ class DynamicSteeringModel(PredictionModel):
                 f"use rk4_steps >= {need} or T_delta >= {0.5 * step:g} s"
             )
 
-    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
+    def check_path(self, path: Path, kite: KiteParameters, config: ProblemSettings) -> None:
         """Assumption 4 with the turn authority of the steering: ``|delta| <= delta_max`` along the path.
 
         In the path's wind at the kite's tether length, without reeling, at the massless speed
@@ -385,14 +384,14 @@ class DynamicSteeringModel(PredictionModel):
                 tau=float(tau[k]),
             )
 
-    def tracker(self, config: MPFCConfig) -> ModelTracker:
+    def tracker(self, config: ProblemSettings) -> ModelTracker:
         return _DynamicTracker(self, config)
 
 
 class _DynamicTracker(ModelTracker):
     """The air-relative state of the estimate, the actual steering and speed between steps, the last command."""
 
-    def __init__(self, model: DynamicSteeringModel, config: MPFCConfig) -> None:
+    def __init__(self, model: DynamicSteeringModel, config: ProblemSettings) -> None:
         self.model = model
         self.reset()
 

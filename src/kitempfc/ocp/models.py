@@ -30,7 +30,7 @@ import abc
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -41,18 +41,42 @@ from ..system.plants import InputKind
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..system.paths import Path
-    from .config import MPFCConfig
 
 __all__ = [
     "HeadingRateModel",
     "ModelTracker",
     "ParameterView",
     "PredictionModel",
+    "ProblemSettings",
     "StepInputs",
     "kinematic_speed",
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+class ProblemSettings(Protocol):
+    """What a prediction model reads of the problem it is part of (:class:`~kitempfc.ocp.config.MPFCConfig`)."""
+
+    @property
+    def dt(self) -> float:
+        """Sampling time [s]."""
+        ...
+
+    @property
+    def rk4_steps(self) -> int:
+        """RK4 steps per shooting interval."""
+        ...
+
+    @property
+    def u_gamma_max(self) -> float:
+        """Heading-rate bound [rad/s]."""
+        ...
+
+    @property
+    def prediction(self) -> str:
+        """Speed model of the prediction: ``"full"`` or ``"sampled-speed"``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -77,7 +101,7 @@ class ParameterView:
     model: Mapping[str, Any]
 
 
-def kinematic_speed(x: Any, p: ParameterView, config: MPFCConfig) -> Any:
+def kinematic_speed(x: Any, p: ParameterView, config: ProblemSettings) -> Any:
     """The paper's angular speed ``s`` [rad/s] of ``x[0:3]``: the full law, or the sampled one (``prediction``)."""
     if config.prediction == "full":
         return speed(x[0:3], p.wind, p.glide_ratio, p.tether_length, p.reel_rate)
@@ -190,11 +214,11 @@ class PredictionModel(abc.ABC):
         return dict.fromkeys(self.parameter_names, 0.0)
 
     @abc.abstractmethod
-    def input_bound(self, config: MPFCConfig) -> float:
+    def input_bound(self, config: ProblemSettings) -> float:
         """The bound ``b`` of ``|u_1| <= b``, in the unit of the command."""
 
     @abc.abstractmethod
-    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: ProblemSettings) -> Any:
         """Right-hand side of the augmented state (CasADi)."""
 
     @property
@@ -210,19 +234,19 @@ class PredictionModel(abc.ABC):
         """The rate of :meth:`output` along ``xdot`` (CasADi); ``xdot[0:3]`` for the output ``x[0:3]``."""
         return xdot[0:3]
 
-    def input_box(self, config: MPFCConfig) -> float:
+    def input_box(self, config: ProblemSettings) -> float:
         """The bound ``b`` of the variable bound ``|u_1| <= b`` compiled into the solver; by default
         :meth:`input_bound`. A model whose bound is an NLP parameter returns a wider box and bounds
         ``u_1`` in :meth:`stage_rows`."""
         return self.input_bound(config)
 
     def stage_rows(
-        self, U: list[Any], p: ParameterView, config: MPFCConfig
+        self, U: list[Any], p: ParameterView, config: ProblemSettings
     ) -> list[tuple[str, list[Any], float, float]]:
         """Constraint rows of the model on the inputs: ``(name, rows, lower, upper)``, one row per stage."""
         return []
 
-    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: MPFCConfig) -> list[Any]:
+    def residuals(self, X: list[Any], U: list[Any], p: ParameterView, config: ProblemSettings) -> list[Any]:
         """The model's own least-squares cost terms ``r`` (the objective gains ``1/2 |r|^2``; CasADi), e.g. a
         penalty on the rate of the command or on a speed below a floor. None for the paper's model."""
         return []
@@ -232,12 +256,12 @@ class PredictionModel(abc.ABC):
         the model's states of ``X`` in place."""
         return np.diff(X[:, 2]) / dt
 
-    def check_config(self, config: MPFCConfig) -> None:
+    def check_config(self, config: ProblemSettings) -> None:
         """Check that ``config`` can carry the model (e.g. its integrator resolves the model's time
         constants); raises :class:`~kitempfc.errors.ConfigurationError` if not. The default accepts any."""
         return None
 
-    def check_path(self, path: Path, kite: KiteParameters, config: MPFCConfig) -> None:
+    def check_path(self, path: Path, kite: KiteParameters, config: ProblemSettings) -> None:
         """Check that the model can fly ``path`` in its wind (Assumption 4 with the model's turn authority).
 
         The default is the paper's check: a positive speed and a turn rate within
@@ -247,7 +271,7 @@ class PredictionModel(abc.ABC):
         path.check_admissibility(kite, path.wind, u_gamma_max=config.u_gamma_max)
 
     @abc.abstractmethod
-    def tracker(self, config: MPFCConfig) -> ModelTracker:
+    def tracker(self, config: ProblemSettings) -> ModelTracker:
         """A fresh controller-side state of the model for a controller of ``config``."""
 
 
@@ -275,12 +299,12 @@ class HeadingRateModel(PredictionModel):
     def command_kind(self) -> InputKind:
         return InputKind.HEADING_RATE
 
-    def input_bound(self, config: MPFCConfig) -> float:
+    def input_bound(self, config: ProblemSettings) -> float:
         return config.u_gamma_max
 
-    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: ProblemSettings) -> Any:
         s = kinematic_speed(x, p, config)
         return ca.vertcat(dynamics(x[0:3], u[1], s), u[0])
 
-    def tracker(self, config: MPFCConfig) -> ModelTracker:
+    def tracker(self, config: ProblemSettings) -> ModelTracker:
         return _HeadingRateTracker()

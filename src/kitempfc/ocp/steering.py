@@ -28,7 +28,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -37,10 +37,15 @@ from .. import _validate as v
 from ..errors import ConfigurationError
 from ..system.model import dynamics, wind_components, wrap_angle
 from ..system.plants import InputKind
-from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, StepInputs, kinematic_speed
-
-if TYPE_CHECKING:  # pragma: no cover - typing only
-    from .config import MPFCConfig
+from .models import (
+    FloatArray,
+    ModelTracker,
+    ParameterView,
+    PredictionModel,
+    ProblemSettings,
+    StepInputs,
+    kinematic_speed,
+)
 
 __all__ = ["GRAVITY", "AirspeedModel", "SteeringModel", "steering_for_turn_rate", "steering_turn_rate"]
 
@@ -171,10 +176,10 @@ class SteeringModel(PredictionModel):
     def parameter_names(self) -> tuple[str, ...]:
         return ("steering_prev", "turn_bias") if self.rate_bounded else ("turn_bias",)
 
-    def input_bound(self, config: MPFCConfig) -> float:
+    def input_bound(self, config: ProblemSettings) -> float:
         return self.delta_max
 
-    def xdot(self, x: Any, u: Any, p: ParameterView, config: MPFCConfig) -> Any:
+    def xdot(self, x: Any, u: Any, p: ParameterView, config: ProblemSettings) -> Any:
         s = kinematic_speed(x, p, config)
         va = None
         if self.airspeed is AirspeedModel.KINEMATIC:
@@ -184,7 +189,7 @@ class SteeringModel(PredictionModel):
         return ca.vertcat(dynamics(x[0:3], turn, s), u[0], (u[1] - x[4]) / self.time_constant)
 
     def stage_rows(
-        self, U: list[Any], p: ParameterView, config: MPFCConfig
+        self, U: list[Any], p: ParameterView, config: ProblemSettings
     ) -> list[tuple[str, list[Any], float, float]]:
         if not self.rate_bounded:
             return []
@@ -200,7 +205,7 @@ class SteeringModel(PredictionModel):
         X[:, 4] = x0[4]  # the steering held
         return np.full(X.shape[0] - 1, x0[4])
 
-    def tracker(self, config: MPFCConfig) -> ModelTracker:
+    def tracker(self, config: ProblemSettings) -> ModelTracker:
         return _SteeringTracker(self, config.dt)
 
 
