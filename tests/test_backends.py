@@ -137,7 +137,7 @@ def test_qp_meets_terminal_rows_to_the_kkt_tolerance(nominal_problems: list[tupl
 
 def test_fast_state_validation_matches_check_state() -> None:
     """The controller's scalar validation of the measured state accepts and rejects as check_state."""
-    from kitempfc.control.mpfc import _measured_state
+    from kitempfc.control.step_inputs import measured_state as _measured_state
     from kitempfc.system.model import check_state, wrap_angle
 
     good = [(0.6, 0.2, 0.3), [0.0, -1.5, 40.0], np.array([0.6, 0.2, -7.0]), np.array([[0.6], [0.2], [0.3]])]

@@ -66,72 +66,33 @@ import contextlib
 import dataclasses
 import math
 import time
-from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import _validate as v
-from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError, StateError
 from ..ocp import NU, OCP, MPFCConfig
 from ..ocp.models import StepInputs
 from ..solvers import Backend, BackendResult, SolverOptions, SQPOptions, make_backend
-from ..system.model import PHI_MAX, THETA_MAX, KiteParameters, check_state, speed, wrap_angle
+from ..system.model import KiteParameters
 from ..system.paths import Path
 from ..system.plants import InputKind
+from . import virtual_point as vp
+from .deadtime import DeadTimePredictor
+from .fallback import policy_input
+from .interface import ConfiguredController, controller_setup
+from .ocp_functions import OCPFunctions
+from .solves import brief, failed_result, least_cost, nonfinite_parameters
+from .step_inputs import measure, model_measurements
 from .types import FallbackPolicy, PlanDiagnostics, StepResult
 from .warmstart import Plan, WarmStart
 
 __all__ = ["MPFController"]
 
-#: Longest exception message kept in a step's status.
-_STATUS_MESSAGE_CHARS = 160
 
-
-def _brief(exc: BaseException) -> str:
-    """``"<type>: <message>"`` on one line, shortened for a status string."""
-    first = " ".join(str(exc).split())  # one line
-    if len(first) > _STATUS_MESSAGE_CHARS:
-        first = first[: _STATUS_MESSAGE_CHARS - 3] + "..."
-    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
-
-
-def _measured_state(q: ArrayLike, name: str) -> tuple[float, float, float]:
-    """Validated ``(theta, phi, gamma)`` as floats; the rules and errors of :func:`~kitempfc.system.model.check_state`.
-
-    Three floats (a list, tuple or 1-D array) inside Q are checked with scalar
-    comparisons; anything else goes through ``check_state``, which raises the
-    documented :class:`~kitempfc.errors.StateError` (or converts other array shapes).
-    """
-    qa: Any = q
-    tq = type(qa)
-    if (tq is np.ndarray and qa.shape == (3,)) or ((tq is tuple or tq is list) and len(qa) == 3):
-        try:
-            th, ph, ga = float(qa[0]), float(qa[1]), float(qa[2])
-        except (TypeError, ValueError):
-            th = ph = ga = math.nan
-        if 0.0 <= th < THETA_MAX and -PHI_MAX < ph < PHI_MAX and math.isfinite(ga):
-            return th, ph, ga
-    qv = check_state(q, name=name)
-    return float(qv[0]), float(qv[1]), float(qv[2])
-
-
-@dataclass(frozen=True)
-class _Measurement:
-    """The validated inputs of one step: ``q`` (3,) [rad], wind (2,) [m/s], ``L`` [m], ``z`` [m/s], ``s`` [rad/s]."""
-
-    q: NDArray[np.float64]
-    wind: NDArray[np.float64]
-    L: float
-    z: float
-    s: float
-
-
-class MPFController:
+class MPFController(ConfiguredController):
     """Model predictive path-following controller of eq. (6).
 
     Parameters
@@ -168,32 +129,21 @@ class MPFController:
         solver: SolverOptions | None = None,
         fallback: FallbackPolicy | None = None,
     ) -> None:
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
-        if kite is not None and not isinstance(kite, KiteParameters):
-            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {type(kite).__name__}")
-        if config is not None and not isinstance(config, MPFCConfig):
-            raise ConfigurationError(f"config must be a kitempfc.MPFCConfig, got {type(config).__name__}")
+        kite, config = controller_setup(path, kite, config)
         if fallback is not None and not callable(fallback):
             raise ConfigurationError(
                 f"fallback must be a FallbackPolicy (callable (q, tau, *, path, wind, tether_length, reel_rate) "
                 f"-> (u_tau, u_gamma)) or None, got {fallback!r} ({type(fallback).__name__})"
             )
-        self.kite = kite if kite is not None else KiteParameters()
-        self.config = config if config is not None else MPFCConfig()
+        self.kite = kite
+        self.config = config
         self.config.model.check_path(path, self.kite, self.config)
         self._path = path
         self.ocp = OCP(self.config, path.family)
         self.solver_options = SQPOptions() if solver is None else solver
         self.backend = make_backend(self.ocp, self.solver_options)
-        # Buffered evaluation of the small OCP functions used every step (a plain CasADi call
-        # from Python costs 20-50 us of argument conversion; see kitempfc._build.codegen).
-        self._f_terminal = BufferedFunction(self.ocp.f_terminal)
-        self._f_error = BufferedFunction(self.ocp.f_error)
-        self._f_discrete = BufferedFunction(self.ocp.f_discrete)
-        self._f_output = BufferedFunction(self.ocp.f_output)
-        self._output_is_state = self.config.model.output_is_state
-        self._warm = WarmStart(self.ocp, self._f_discrete)
+        self._fns = OCPFunctions(self.ocp)  # the small OCP functions used every step, buffered
+        self._warm = WarmStart(self.ocp, self._fns.discrete)
         self._x_index = self.ocp.x_index
         self._u_index = self.ocp.u_index
         self.fallback_policy = fallback
@@ -202,11 +152,10 @@ class MPFController:
         self._plan: Plan | None = None
         self._cold_next = False  # after a solve that raised, start the next one cold
         self._delay = self.config.delay_samples
-        self._pending: deque[tuple[float, float]] | None = None  # the last d commands (u_tau, u_1)
         self._tracker = self.config.model.tracker(self.config)  # the model's own state between steps
+        self._deadtime = DeadTimePredictor(self._delay, self._fns, self.ocp.layout, self._tracker)
         self._u_max = self.config.model.input_bound(self.config)
-        self._has_steering = "delta" in self.config.model.extra_states
-        self._path_speed_max = self._checked_path_speed(path)
+        self._path_speed_max = vp.path_speed_max(path, self.config.tau_speed_bound)
 
     @property
     def command_kind(self) -> InputKind:
@@ -214,19 +163,9 @@ class MPFController:
         return self.config.model.command_kind
 
     @property
-    def dt(self) -> float:
-        """Sampling time [s] (``config.dt``)."""
-        return self.config.dt
-
-    @property
     def command_bound(self) -> float:
         """The bound of ``|u[1]|``: ``u_gamma_max`` [rad/s], or the steering model's ``delta_max`` [-]."""
         return self._u_max
-
-    @property
-    def u_gamma_max(self) -> float:
-        """The heading-rate bound [rad/s] paths are checked against (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
 
     @contextlib.contextmanager
     def solving_with(self, backend: Backend) -> Iterator[None]:
@@ -245,36 +184,11 @@ class MPFController:
         ``turn_bias`` [rad/s]); empty for the paper's model."""
         return self._tracker.parameters()
 
-    def _checked_path_speed(self, path: Path) -> float:
-        """``max_tau |m(tau)|_S`` of ``path``; with ``tau_speed_bound``, refuses a bound the path cannot keep."""
-        c = self.config.tau_speed_bound
-        if c is None:
-            return math.nan
-        grid = path.grid(2000)
-        metric = np.hypot(grid.m[:, 0], grid.m[:, 1] * np.cos(grid.q[:, 0]))
-        m_max, m_min = float(np.max(metric)), float(np.min(metric))
-        if not c > m_max / m_min:
-            raise ConfigurationError(
-                f"tau_speed_bound c = {c:g} is too small for path {path!r}: the bound u_tau <= c s / max|m|_S "
-                f"must let the virtual point keep pace with a kite on the path, u_tau = s / |m(tau)|_S, so c must "
-                f"exceed max|m|_S / min|m|_S = {m_max / m_min:.4g} ({m_max:.4g} / {m_min:.4g})"
-            )
-        return m_max
-
     def tau_rate_bound(self, s: float) -> float:
         """The per-step bound ``c * max(s, 0) / max|m|_S`` [1/s] on ``u_tau`` (``inf`` without ``tau_speed_bound``)."""
-        c = self.config.tau_speed_bound
-        if c is None:
-            return math.inf
-        bound = c * max(s, 0.0) / self._path_speed_max
-        return min(bound, self.config.u_tau_max) if math.isfinite(bound) else 0.0
+        return vp.tau_rate_bound(self.config.tau_speed_bound, s, self._path_speed_max, self.config.u_tau_max)
 
     # ------------------------------------------------------------- properties
-    @property
-    def path(self) -> Path:
-        """The path currently followed."""
-        return self._path
-
     @property
     def tau(self) -> float | None:
         """Current virtual-point parameter (``None`` before the first step)."""
@@ -302,7 +216,7 @@ class MPFController:
             )
         if path is not self._path:
             self.config.model.check_path(path, self.kite, self.config)
-            self._path_speed_max = self._checked_path_speed(path)
+            self._path_speed_max = vp.path_speed_max(path, self.config.tau_speed_bound)
         self._path = path
 
     def reset(self, tau: float | None = None) -> None:
@@ -315,7 +229,7 @@ class MPFController:
         self._plan = None
         self._tau = tau_value
         self._cold_next = False
-        self._pending = None
+        self._deadtime.reset()
         self._tracker.reset()
         self._reset_backend()
 
@@ -368,51 +282,8 @@ class MPFController:
         -------
         StepResult
         """
-        m = self._measure(q, wind, tether_length, reel_rate, speed_estimate)
-        if self._tau is None:
-            self._tau = self.initial_tau(m.q)
-        tau0 = self._tau
-        measured_steering = math.nan
-        if steering is not None:
-            if not self._has_steering:
-                raise ConfigurationError(
-                    "steering (the measured actual steering) is only used by a prediction model with the actual "
-                    "steering as a state (MPFCConfig(model=SteeringModel(...))); this controller's model is "
-                    f"{type(self.config.model).__name__}"
-                )
-            measured_steering = v.finite("steering (actual steering delta)", steering)
-        measured_speed = math.nan
-        if kite_speed is not None:
-            if "u" not in self.config.model.extra_states:
-                raise ConfigurationError(
-                    "kite_speed (the measured kite speed) is only used by a prediction model with the speed as a "
-                    "state (MPFCConfig(model=DynamicSteeringModel(...))); this controller's model is "
-                    f"{type(self.config.model).__name__}"
-                )
-            measured_speed = v.positive("kite_speed", kite_speed, unit="m/s")
-        inputs = StepInputs(m.q, tau0, m.wind, m.L, m.z, m.s, steering=measured_steering, kite_speed=measured_speed)
-        xm = self._tracker.state(inputs)
-        s_model = self._tracker.angular_speed(xm, inputs)
-        if s_model is not None and speed_estimate is None:
-            m = dataclasses.replace(m, s=s_model)
-            inputs = dataclasses.replace(inputs, speed=s_model)
-        p = self.ocp.parameters(
-            xm,
-            m.wind,
-            self.kite.glide_ratio,
-            m.L,
-            m.z,
-            m.s,
-            self._path.parameter_vector,
-            model=self._tracker.parameters(),
-        )
-        x0, s_start = xm, m.s
-        if self._delay:
-            x0, p, s_start = self._predict(xm, p, inputs, speed_estimate is None)
-        lay = self.ocp.layout
-        if lay.tau_bound is not None:
-            p[lay.tau_bound] = self.tau_rate_bound(s_start)
-
+        inputs, xm = self._step_inputs(q, wind, tether_length, reel_rate, speed_estimate, steering, kite_speed)
+        x0, p, s_start = self._start(xm, inputs, own_speed=speed_estimate is None)
         t_start = time.perf_counter()
         sol = self._guarded_solve(x0, p, s_start)
         solve_time = time.perf_counter() - t_start
@@ -420,7 +291,7 @@ class MPFController:
         X = w[self._x_index]
         U = w[self._u_index]
         finite = bool(np.isfinite(w).all())
-        c6d, c6e = self._terminal_values(X, U, p) if finite else (math.nan, math.nan)
+        c6d, c6e = self._fns.terminal(X, U, p) if finite else (math.nan, math.nan)
         success, status, fallback = sol.success, sol.status, ""
         if success and not finite:
             success, status = False, f"{status}; non-finite iterate"
@@ -428,31 +299,13 @@ class MPFController:
             u = U[0].copy()
             self._plan = Plan(X=X, U=U, lam_x=sol.lam_x, lam_g=sol.lam_g, w=w)
         else:
-            q_start = m.q if not self._delay else self._output(x0, p)
-            u, fallback, note = self._fallback_input(
-                dataclasses.replace(inputs, q=q_start, tau=float(x0[3]), speed=s_start)
-            )
-            if note:
-                status = f"{status}; {note}"
+            u, fallback, status = self._fallback_command(inputs, x0, p, s_start, status)
         u = self._clip(u)
-        fe = self._f_error
-        fe.inputs[0][:] = xm
-        fe.inputs[1][:] = p
-        fe.eval()
-        e0 = fe.outputs[0].copy()
-        rate: float | None = None
-        pending = self._pending  # set by _predict when there is a dead time
-        acting = (float(u[0]), float(u[1]))  # the command the kite receives now
-        if self._delay and pending is not None:
-            pending.append(acting)
-            acting = pending.popleft()
-            rate = acting[0]
-        self._tracker.commanded(xm, float(u[1]), acting, self._advance_with(p))
-        tau_next = tau0 + self.config.dt * (float(u[0]) if rate is None else rate)
-        self._tau = tau_next if math.isfinite(tau_next) else tau0
+        e0 = self._fns.error(xm, p)
+        rate = self._send(xm, u, p, inputs.tau)
         return StepResult(
             u=u,
-            tau=tau0,
+            tau=inputs.tau,
             error=e0,
             success=success,
             status=status,
@@ -463,132 +316,94 @@ class MPFController:
             plan=PlanDiagnostics(X, U, sol.cost, c6d, c6e),
         )
 
-    def _output(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The kite state ``(theta, phi, gamma)`` of the augmented state ``x`` (the model's output)."""
-        if self._output_is_state:
-            return x[:3].copy()
-        fo = self._f_output
-        fo.inputs[0][:] = x
-        fo.inputs[1][:] = p
-        fo.eval()
-        q = fo.outputs[0].copy()
-        q[2] = wrap_angle(float(q[2]))
-        return q
-
-    def _advance_with(self, p: NDArray[np.float64]) -> Any:
-        """The model's one-sample map ``(x, u) -> x_next`` with the parameters ``p`` (for the model's tracker)."""
-        fd = self._f_discrete
-
-        def advance(x: NDArray[np.float64], u: tuple[float, float]) -> NDArray[np.float64]:
-            fd.inputs[0][:] = x
-            fd.inputs[1][:] = u
-            fd.inputs[2][:] = p
-            fd.eval()
-            return fd.outputs[0]
-
-        return advance
-
-    def _predict(
-        self, xm: NDArray[np.float64], p: NDArray[np.float64], m: StepInputs, own_speed: bool
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-        """The state when the next command takes effect: ``xm`` propagated through the pending inputs.
-
-        Returns the predicted ``(theta, phi, gamma, tau)`` (heading wrapped), the NLP parameters
-        starting there and the speed [rad/s] used by the solve (recomputed at the predicted
-        state unless the caller gave an estimate).
-        """
-        pending = self._pending
-        if pending is None:
-            start = (self._nominal_rate(float(xm[3]), m.speed), self._tracker.initial_command())
-            pending = self._pending = deque([start] * self._delay)
-        fd = self._f_discrete
-        fin = fd.inputs
-        x = xm
-        for u in pending:
-            fin[0][:] = x
-            fin[1][:] = u
-            fin[2][:] = p
-            fd.eval()
-            x = fd.outputs[0].copy()
-        x[2] = wrap_angle(float(x[2]))
-        s = m.speed
-        th, ph = float(x[0]), float(x[1])
-        if own_speed and 0.0 <= th < THETA_MAX and abs(ph) < PHI_MAX and math.isfinite(float(x[2])):
-            own = self._tracker.angular_speed(x, m)
-            if own is not None:
-                s = own
-            else:
-                wind = (float(m.wind[0]), float(m.wind[1]))
-                s = speed((th, ph, float(x[2])), wind, self.kite.glide_ratio, m.tether_length, m.reel_rate)
-        lay = self.ocp.layout
-        p = p.copy()
-        p[lay.x0] = x
-        p[lay.sampled_speed] = s
-        return x, p, s
-
-    def _measure(
+    def _step_inputs(
         self,
         q: ArrayLike,
         wind: ArrayLike,
         tether_length: float | None,
         reel_rate: float,
         speed_estimate: float | None,
-    ) -> _Measurement:
-        """Validate the step's inputs (scalar fast paths; the documented errors otherwise)."""
-        th, ph, ga = _measured_state(q, "measured state q")
-        ga = wrap_angle(ga)
-        wa: Any = wind
-        tw = type(wa)
-        if ((tw is tuple or tw is list) and len(wa) == 2) or (tw is np.ndarray and wa.shape == (2,)):
-            try:
-                wx, wy = float(wa[0]), float(wa[1])
-            except (TypeError, ValueError):
-                wx = wy = math.nan
-            if not (math.isfinite(wx) and math.isfinite(wy)):
-                wx, wy = (float(c) for c in v.vector("wind", wind, 2))  # raises the documented error
-        else:
-            wx, wy = (float(c) for c in v.vector("wind", wind, 2))
-        L = self.kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
-        z = v.finite("reel_rate", reel_rate, unit="m/s")
-        if speed_estimate is None:
-            s0 = speed((th, ph, ga), (wx, wy), self.kite.glide_ratio, L, z)
-        else:
-            s0 = v.finite("speed_estimate", speed_estimate, unit="rad/s")
-        return _Measurement(np.array([th, ph, ga]), np.array([wx, wy]), L, z, s0)
+        steering: float | None,
+        kite_speed: float | None,
+    ) -> tuple[StepInputs, NDArray[np.float64]]:
+        """The step's validated inputs (the virtual point set at the first step) and the augmented state.
 
-    def _failed(self, status: str) -> BackendResult:
-        """A failed solve without an iterate (``w`` all NaN)."""
-        ocp = self.ocp
-        return BackendResult(
-            w=np.full(ocp.n_w, math.nan),
-            lam_x=np.zeros(ocp.n_w),
-            lam_g=np.zeros(ocp.n_g),
-            cost=math.nan,
-            success=False,
-            status=status,
-            iterations=0,
+        The speed is the model's own at the augmented state if it has one and no estimate is given.
+        """
+        m = measure(self.kite, q, wind, tether_length, reel_rate, speed_estimate)
+        if self._tau is None:
+            self._tau = self.initial_tau(m.q)
+        measured_steering, measured_speed = model_measurements(self.config.model, steering, kite_speed)
+        inputs = StepInputs(
+            m.q, self._tau, m.wind, m.L, m.z, m.s, steering=measured_steering, kite_speed=measured_speed
         )
+        xm = self._tracker.state(inputs)
+        s_model = self._tracker.angular_speed(xm, inputs)
+        if s_model is not None and speed_estimate is None:
+            inputs = dataclasses.replace(inputs, speed=s_model)
+        return inputs, xm
+
+    def _start(
+        self, xm: NDArray[np.float64], inputs: StepInputs, own_speed: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The state the plan starts from, the NLP parameters and the speed [rad/s] of the solve.
+
+        Without dead time that is the augmented state ``xm`` of the measurement; with it, the state
+        predicted through the pending inputs (:class:`~kitempfc.control.deadtime.DeadTimePredictor`).
+        The virtual-point bound, if any, is set from the speed.
+        """
+        p = self.ocp.parameters(
+            xm,
+            inputs.wind,
+            self.kite.glide_ratio,
+            inputs.tether_length,
+            inputs.reel_rate,
+            inputs.speed,
+            self._path.parameter_vector,
+            model=self._tracker.parameters(),
+        )
+        x0, s_start = xm, inputs.speed
+        if self._delay:
+            if self._deadtime.pending is None:
+                start = (self._nominal_rate(float(xm[3]), inputs.speed), self._tracker.initial_command())
+                self._deadtime.start(start)
+            x0, p, s_start = self._deadtime.predict(xm, p, inputs, own_speed, self.kite.glide_ratio)
+        lay = self.ocp.layout
+        if lay.tau_bound is not None:
+            p[lay.tau_bound] = self.tau_rate_bound(s_start)
+        return x0, p, s_start
+
+    def _send(
+        self, xm: NDArray[np.float64], u: NDArray[np.float64], p: NDArray[np.float64], tau0: float
+    ) -> float | None:
+        """Pass the command ``u`` on: through the pending inputs, to the model's tracker; move the virtual point.
+
+        Returns the rate [1/s] the virtual point moves at over the step, ``None`` for ``u[0]`` (no dead time).
+        """
+        rate: float | None = None
+        acting = (float(u[0]), float(u[1]))  # the command the kite receives now
+        if self._delay and self._deadtime.pending is not None:
+            acting = self._deadtime.send(acting)
+            rate = acting[0]
+        self._tracker.commanded(xm, float(u[1]), acting, self._fns.advance_with(p))
+        tau_next = tau0 + self.config.dt * (float(u[0]) if rate is None else rate)
+        self._tau = tau_next if math.isfinite(tau_next) else tau0
+        return rate
+
+    def _fallback_command(
+        self, inputs: StepInputs, x0: NDArray[np.float64], p: NDArray[np.float64], s_start: float, status: str
+    ) -> tuple[NDArray[np.float64], str, str]:
+        """The fallback chain's input at the plan's start ``x0``, the fallback's name and the step's status."""
+        q_start = inputs.q if not self._delay else self._fns.output(x0, p)
+        at_start = dataclasses.replace(inputs, q=q_start, tau=float(x0[3]), speed=s_start)
+        u, fallback, note = self._fallback_input(at_start)
+        return u, fallback, f"{status}; {note}" if note else status
 
     def _guarded_solve(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """The step's solve behind the exception boundary (non-finite parameters are not passed on)."""
         if not np.isfinite(p).all():
-            lay = self.ocp.layout
-            parts = {
-                "x0 (theta, phi, gamma, tau)": p[lay.x0],
-                "wind": p[lay.wind],
-                "glide ratio": p[lay.glide_ratio],
-                "tether length": p[lay.tether_length],
-                "reel rate": p[lay.reel_rate],
-                "sampled speed": p[lay.sampled_speed],
-                "path parameters": p[lay.path],
-            }
-            if lay.tau_bound is not None:
-                parts["tau bound"] = p[lay.tau_bound : lay.tau_bound + 1]
-            parts.update({n.replace("_", " "): p[i : i + 1] for n, i in lay.model.items()})
-            bad = ", ".join(
-                f"{n} = {np.round(val, 6).tolist()}" for n, val in parts.items() if not np.isfinite(val).all()
-            )
-            return self._failed(f"non-finite NLP parameters: {bad}; solve skipped")
+            bad = nonfinite_parameters(self.ocp.layout, p)
+            return failed_result(self.ocp, f"non-finite NLP parameters: {bad}; solve skipped")
         try:
             return self._solve(x0, p, s0)
         except Exception as exc:  # the exception boundary: a solver-side failure is a failed step
@@ -599,7 +414,7 @@ class MPFController:
         self._cold_next = True
         with contextlib.suppress(Exception):  # the report matters more than a failing clean-up
             self._reset_backend()
-        return self._failed(f"solver-exception:{_brief(exc)}")
+        return failed_result(self.ocp, f"solver-exception:{brief(exc)}")
 
     def _solve(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Warm-started solve from the shifted plan, the prepared real-time iteration, or the multi-start."""
@@ -613,18 +428,6 @@ class MPFController:
         guess = self._warm.shifted(plan, x0, p)
         return self.backend.solve(guess.w, p, guess.lam_x, guess.lam_g)
 
-    def _terminal_values(
-        self, X: NDArray[np.float64], U: NDArray[np.float64], p: NDArray[np.float64]
-    ) -> tuple[float, float]:
-        """Left-hand sides of (6d) and (6e) at the predicted ``x_N``, ``u_{N-1}``."""
-        ft = self._f_terminal
-        ti = ft.inputs
-        ti[0][:] = X[-1]
-        ti[1][:] = U[-1]
-        ti[2][:] = p
-        ft.eval()
-        return float(ft.outputs[0][0]), float(ft.outputs[1][0])
-
     # --------------------------------------------------------------- internals
     def _clip(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         cfg = self.config
@@ -636,36 +439,22 @@ class MPFController:
         return np.array([min(max(a, 0.0), cfg.u_tau_max), min(max(b, -gmax), gmax)])
 
     def _nominal_rate(self, tau: float, s: float) -> float:
-        """Rate ``s / ||(theta', phi' cos theta)||`` [1/s] at which the virtual point keeps pace (0 if undefined)."""
-        sample = self._path.sample(np.array([tau]))
-        m, th = sample.m[0], sample.q[0, 0]
-        rate = min(max(s, 0.0) / max(math.hypot(m[0], m[1] * math.cos(th)), 1e-9), self.config.u_tau_max)
-        if self.config.tau_speed_bound is not None:
-            rate = min(rate, self.tau_rate_bound(s))
-        return rate if math.isfinite(rate) else 0.0
-
-    def _policy_input(self, inputs: StepInputs) -> tuple[NDArray[np.float64] | None, str, str]:
-        """The explicit policy's input, its name and, if it gave none, why (``(None, name, note)``)."""
-        policy = self.fallback_policy
-        name = str(getattr(policy, "name", "policy"))
-        q, wind, L, z = inputs.q, inputs.wind, inputs.tether_length, inputs.reel_rate
-        try:
-            raw = policy(q.copy(), inputs.tau, path=self._path, wind=wind.copy(), tether_length=L, reel_rate=z)  # type: ignore[misc]
-            u = np.asarray(raw, dtype=float).reshape(-1)
-        except Exception as exc:  # a failing policy must not end the step: the chain goes on
-            return None, name, f"fallback policy {name!r} raised {_brief(exc)}"
-        if u.size != NU or not np.all(np.isfinite(u)):
-            return None, name, f"fallback policy {name!r} returned {raw!r}, not two finite numbers"
-        if self.command_kind is not InputKind.HEADING_RATE:  # the policy's heading rate, as the model's command
-            at_q = dataclasses.replace(inputs, speed=speed(q, wind, self.kite.glide_ratio, L, z))
-            u = np.array([u[0], self._tracker.from_heading_rate(float(u[1]), at_q)])
-        return u, name, ""
+        """Rate [1/s] at which the virtual point at ``tau`` keeps pace with a kite at the speed ``s`` [rad/s]."""
+        bound = None if self.config.tau_speed_bound is None else self.tau_rate_bound(s)
+        return vp.nominal_rate(self._path, tau, s, self.config.u_tau_max, bound)
 
     def _fallback_input(self, inputs: StepInputs) -> tuple[NDArray[np.float64], str, str]:
         """The fallback chain: policy, shifted plan, nominal rate; returns ``(u, fallback, note)``."""
         note = ""
         if self.fallback_policy is not None:
-            u, name, note = self._policy_input(inputs)
+            u, name, note = policy_input(
+                self.fallback_policy,
+                inputs,
+                path=self._path,
+                kite=self.kite,
+                tracker=self._tracker,
+                command_kind=self.command_kind,
+            )
             if u is not None:
                 self._plan = None  # the old plan no longer matches the applied input
                 return u, name, ""
@@ -678,21 +467,17 @@ class MPFController:
 
     def _multi_start(self, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
         """Solve from every configured cold-start guess; keep the converged one of least cost."""
-        best: BackendResult | None = None
-        first: BackendResult | None = None
-        iterations = 0
-        for kind in self.config.cold_start:
-            try:
-                guess = self._warm.cold(kind, x0, p, self._path, self._nominal_rate(float(x0[3]), s0))
-                sol = self.backend.solve(guess, p, None, None)
-            except Exception as exc:  # one guess failing leaves the others their chance
-                sol = self._solver_exception(exc)
-                self._cold_next = False  # this is the cold start
-            iterations += max(sol.iterations, 0)
-            first = first or sol
-            if sol.success and (best is None or sol.cost < best.cost):
-                best = sol
-        chosen = best if best is not None else first
+        chosen = least_cost(self._cold_solve(kind, x0, p, s0) for kind in self.config.cold_start)
         if chosen is None:  # pragma: no cover - cold_start is validated non-empty
             raise ConfigurationError("cold_start must name at least one guess")
-        return dataclasses.replace(chosen, iterations=iterations)
+        return chosen
+
+    def _cold_solve(self, kind: str, x0: NDArray[np.float64], p: NDArray[np.float64], s0: float) -> BackendResult:
+        """The solve from the cold-start guess ``kind``; a raise is a failed solve (the others keep their chance)."""
+        try:
+            guess = self._warm.cold(kind, x0, p, self._path, self._nominal_rate(float(x0[3]), s0))
+            return self.backend.solve(guess, p, None, None)
+        except Exception as exc:  # one guess failing leaves the others their chance
+            sol = self._solver_exception(exc)
+            self._cold_next = False  # this is the cold start
+            return sol
