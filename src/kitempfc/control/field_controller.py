@@ -70,8 +70,8 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..system.model import KiteParameters, check_state, dynamics, wrap_angle
 from ..system.paths import Path, path_error
-from ..system.plants import InputKind
 from .field import FieldResult, convergence_field
+from .interface import HeadingRateCommand, require_path
 from .types import PlanDiagnostics, StepResult
 
 __all__ = ["FieldController", "FieldInput"]
@@ -102,7 +102,7 @@ class FieldInput:
     tau_star: float
 
 
-class FieldController:
+class FieldController(HeadingRateCommand):
     """Vector-field path-following controller (baseline and MPC fallback).
 
     Parameters
@@ -144,8 +144,7 @@ class FieldController:
         window: tuple[float, float] = (0.5, 1.0),
         steering: str = "predictive",
     ) -> None:
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
+        require_path(path)
         self.kite = kite if kite is not None else KiteParameters()
         self.config = config if config is not None else MPFCConfig()
         self.heading_gain = val.nonnegative("heading_gain", heading_gain, unit="1/s")
@@ -167,39 +166,13 @@ class FieldController:
 
     # ------------------------------------------------------------ interface
     @property
-    def dt(self) -> float:
-        """Sampling time [s] (``config.dt``)."""
-        return self.config.dt
-
-    @property
-    def command_kind(self) -> InputKind:
-        """The command is the heading rate ``u_gamma``."""
-        return InputKind.HEADING_RATE
-
-    @property
-    def command_bound(self) -> float:
-        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def u_gamma_max(self) -> float:
-        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def path(self) -> Path:
-        """The path currently followed."""
-        return self._path
-
-    @property
     def tau(self) -> float | None:
         """Current virtual-point parameter (``None`` before the first step)."""
         return self._tau
 
     def set_path(self, path: Path) -> None:
         """Switch to another path (any family; the field needs no rebuild)."""
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
+        require_path(path)
         self._path = path
 
     def reset(self, tau: float | None = None) -> None:

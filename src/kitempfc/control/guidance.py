@@ -70,7 +70,7 @@ from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..system.model import KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path, path_error
-from ..system.plants import InputKind
+from .interface import HeadingRateCommand, checked_options, controller_setup, require_path
 from .types import StepResult
 
 __all__ = ["GuidanceController", "GuidanceInput", "GuidanceOptions", "great_circle_bearing"]
@@ -217,7 +217,7 @@ class GuidanceInput:
     mode: str
 
 
-class GuidanceController:
+class GuidanceController(HeadingRateCommand):
     """Target-point guidance with a PD heading loop and turn-rate feed-forward (module docstring).
 
     Parameters
@@ -252,18 +252,9 @@ class GuidanceController:
         options: GuidanceOptions | None = None,
         **fields: Any,
     ) -> None:
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
-        if kite is not None and not isinstance(kite, KiteParameters):
-            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {type(kite).__name__}")
-        if config is not None and not isinstance(config, MPFCConfig):
-            raise ConfigurationError(f"config must be a kitempfc.MPFCConfig, got {type(config).__name__}")
-        if options is not None and not isinstance(options, GuidanceOptions):
-            raise ConfigurationError(f"options must be a GuidanceOptions, got {type(options).__name__}")
-        opts = options if options is not None else GuidanceOptions()
+        self.kite, self.config = controller_setup(path, kite, config)
+        opts = checked_options(options, GuidanceOptions)
         self.options = opts.replace(**fields) if fields else opts
-        self.kite = kite if kite is not None else KiteParameters()
-        self.config = config if config is not None else MPFCConfig()
         self._path = path
         self._geometry = _Geometry(path)
         self._tau: float | None = None
@@ -271,39 +262,13 @@ class GuidanceController:
 
     # ------------------------------------------------------------- interface
     @property
-    def dt(self) -> float:
-        """Sampling time [s] (``config.dt``)."""
-        return self.config.dt
-
-    @property
-    def command_kind(self) -> InputKind:
-        """The command is the heading rate ``u_gamma``."""
-        return InputKind.HEADING_RATE
-
-    @property
-    def command_bound(self) -> float:
-        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def u_gamma_max(self) -> float:
-        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def path(self) -> Path:
-        """The path currently followed."""
-        return self._path
-
-    @property
     def tau(self) -> float | None:
         """Closest point of the last sample (``None`` before the first step)."""
         return self._tau
 
     def set_path(self, path: Path) -> None:
         """Switch to another path (any family); the closest point is searched globally at the next step."""
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
+        require_path(path)
         if path is not self._path:
             self._path = path
             self._geometry = _Geometry(path)

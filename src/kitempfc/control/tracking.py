@@ -51,7 +51,6 @@ and is refused.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -61,13 +60,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import _validate as val
-from .._build.codegen import BufferedFunction
 from ..errors import ConfigurationError
 from ..ocp import OCP, MPFCConfig
 from ..solvers import Backend, BackendResult, IpoptOptions, SQPOptions, make_backend
 from ..system.model import KiteParameters, check_state, speed, wrap_angle
 from ..system.paths import Path
-from ..system.plants import InputKind
+from .interface import HeadingRateCommand, checked_options, controller_setup
+from .ocp_functions import OCPFunctions
+from .solves import failed_result, least_cost
+from .step_inputs import tether_and_reel
 from .types import PlanDiagnostics, StepResult
 from .warmstart import Plan, WarmStart
 
@@ -200,10 +201,10 @@ class _Solver:
     ocp: OCP
     backend: Backend
     warm: WarmStart
-    f_error: BufferedFunction
+    functions: OCPFunctions
 
 
-class TrackingController:
+class TrackingController(HeadingRateCommand):
     """Trajectory-tracking NMPC with the reference point on a fixed schedule (module docstring).
 
     Parameters
@@ -243,22 +244,13 @@ class TrackingController:
         solver: SQPOptions | IpoptOptions | None = None,
         **fields: Any,
     ) -> None:
-        if not isinstance(path, Path):
-            raise ConfigurationError(f"path must be a kitempfc.Path, got {type(path).__name__}")
-        if kite is not None and not isinstance(kite, KiteParameters):
-            raise ConfigurationError(f"kite must be a kitempfc.KiteParameters, got {type(kite).__name__}")
-        if config is not None and not isinstance(config, MPFCConfig):
-            raise ConfigurationError(f"config must be a kitempfc.MPFCConfig, got {type(config).__name__}")
-        if options is not None and not isinstance(options, TrackingOptions):
-            raise ConfigurationError(f"options must be a TrackingOptions, got {type(options).__name__}")
+        self.kite, cfg = controller_setup(path, kite, config)
+        opts = checked_options(options, TrackingOptions)
         if solver is not None and not isinstance(solver, (SQPOptions, IpoptOptions)):
             raise ConfigurationError(
                 f"solver must be SQPOptions or IpoptOptions (converged solves), got {type(solver).__name__}"
             )
-        opts = options if options is not None else TrackingOptions()
         self.options = opts.replace(**fields) if fields else opts
-        self.kite = kite if kite is not None else KiteParameters()
-        cfg = config if config is not None else MPFCConfig()
         if cfg.dead_time > 0:
             raise ConfigurationError(
                 f"the tracking controller does not compensate a steering dead time: dead_time must be 0, "
@@ -277,31 +269,6 @@ class TrackingController:
         self._cold_next = False
 
     # ------------------------------------------------------------- interface
-    @property
-    def dt(self) -> float:
-        """Sampling time [s] (``config.dt``)."""
-        return self.config.dt
-
-    @property
-    def command_kind(self) -> InputKind:
-        """The command is the heading rate ``u_gamma``."""
-        return InputKind.HEADING_RATE
-
-    @property
-    def command_bound(self) -> float:
-        """The bound of ``|u_gamma|`` [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def u_gamma_max(self) -> float:
-        """The heading-rate bound [rad/s] (``config.u_gamma_max``)."""
-        return self.config.u_gamma_max
-
-    @property
-    def path(self) -> Path:
-        """The path currently tracked."""
-        return self._path
-
     @property
     def omega_ref(self) -> float:
         """Rate of the reference point [1/s] used by the next step."""
@@ -366,8 +333,7 @@ class TrackingController:
         qv = check_state(q, name="measured state q")
         qv[2] = wrap_angle(float(qv[2]))
         wv = val.vector("wind", wind, 2)
-        L = self.kite.tether_length if tether_length is None else val.positive("tether_length", tether_length, unit="m")
-        z = val.finite("reel_rate", reel_rate, unit="m/s")
+        L, z = tether_and_reel(self.kite, tether_length, reel_rate)
         if speed_estimate is None:
             state = (float(qv[0]), float(qv[1]), float(qv[2]))
             s0 = float(speed(state, (float(wv[0]), float(wv[1])), self.kite.glide_ratio, L, z))
@@ -400,11 +366,7 @@ class TrackingController:
                 u_gamma, fallback = 0.0, "straight"
         gmax = self.config.u_gamma_max
         u_gamma = min(max(u_gamma, -gmax), gmax) if math.isfinite(u_gamma) else 0.0
-        fe = sv.f_error
-        fe.inputs[0][:] = xm
-        fe.inputs[1][:] = p
-        fe.eval()
-        e0 = fe.outputs[0].copy()
+        e0 = sv.functions.error(xm, p)
         self._k += 1
         return StepResult(
             u=np.array([omega, u_gamma]),
@@ -432,8 +394,8 @@ class TrackingController:
             ocp.lbw[cols] = omega
             ocp.ubw[cols] = omega
             backend = make_backend(ocp, self.solver_options)
-            fd = BufferedFunction(ocp.f_discrete)
-            sv = _Solver(omega, ocp, backend, WarmStart(ocp, fd), BufferedFunction(ocp.f_error))
+            fns = OCPFunctions(ocp)
+            sv = _Solver(omega, ocp, backend, WarmStart(ocp, fns.discrete), fns)
             self._solvers[omega] = sv
         return sv
 
@@ -449,34 +411,11 @@ class TrackingController:
         except Exception as exc:  # the exception boundary: solver-side failures are failed steps
             self._cold_next = True
             sv.backend.reset()
-            return self._failed(sv, f"solver-exception:{type(exc).__name__}: {' '.join(str(exc).split())[:160]}")
+            return failed_result(sv.ocp, f"solver-exception:{type(exc).__name__}: {' '.join(str(exc).split())[:160]}")
 
     def _multi_start(self, sv: _Solver, x0: NDArray[np.float64], p: NDArray[np.float64]) -> BackendResult:
-        best: BackendResult | None = None
-        first: BackendResult | None = None
-        iterations = 0
+        """Solve from the cold-start guesses of a fixed rate; keep the converged one of least cost."""
         kinds = [k for k in self.config.cold_start if k != "zero-rate"] or ["nominal-rate"]
-        for kind in kinds:
-            guess = sv.warm.cold(kind, x0, p, self._path, sv.omega)
-            sol = sv.backend.solve(guess, p, None, None)
-            iterations += max(sol.iterations, 0)
-            first = first or sol
-            if sol.success and (best is None or sol.cost < best.cost):
-                best = sol
-        chosen = best if best is not None else first
-        if chosen is None:
-            return self._failed(sv, "no cold-start guess")
-        return dataclasses.replace(chosen, iterations=iterations)
-
-    @staticmethod
-    def _failed(sv: _Solver, status: str) -> BackendResult:
-        ocp = sv.ocp
-        return BackendResult(
-            w=np.full(ocp.n_w, math.nan),
-            lam_x=np.zeros(ocp.n_w),
-            lam_g=np.zeros(ocp.n_g),
-            cost=math.nan,
-            success=False,
-            status=status,
-            iterations=0,
-        )
+        solves = (sv.backend.solve(sv.warm.cold(kind, x0, p, self._path, sv.omega), p, None, None) for kind in kinds)
+        chosen = least_cost(solves)
+        return failed_result(sv.ocp, "no cold-start guess") if chosen is None else chosen

@@ -43,6 +43,8 @@ from ..errors import ConfigurationError, PathAssumptionError, StateError
 from ..system.model import PHI_MAX, KiteParameters, check_state, wrap_angle
 from ..system.paths import Path
 from ..system.plants import InputKind
+from .interface import checked_options
+from .step_inputs import tether_and_reel
 from .types import PathFollowingController, StepEvent, StepEventKind, StepResult
 
 __all__ = ["PathFrame", "WindFrameController", "WindFrameOptions"]
@@ -134,8 +136,7 @@ class WindFrameController:
                 "controller must be a path-following controller (the controller contract with path and "
                 f"u_gamma_max, e.g. a kitempfc.MPFController), got {type(controller).__name__}"
             )
-        if options is not None and not isinstance(options, WindFrameOptions):
-            raise ConfigurationError(f"options must be a WindFrameOptions, got {type(options).__name__}")
+        opts = checked_options(options, WindFrameOptions)
         if isinstance(fallback_paths, Path) or not isinstance(fallback_paths, Sequence):
             raise ConfigurationError(f"fallback_paths must be a sequence of Path, got {fallback_paths!r}")
         family = controller.path.family
@@ -146,7 +147,7 @@ class WindFrameController:
                 )
             fb.check_admissibility(controller.kite, fb.wind, u_gamma_max=controller.u_gamma_max)
         self.controller = controller
-        self.options = options if options is not None else WindFrameOptions()
+        self.options = opts
         self.fallback_paths = tuple(fallback_paths)
         self._nominal = controller.path
         self._admissible: dict[tuple[Path, _Key], str] = {}  # (path, rounded conditions) -> "" or why not
@@ -234,8 +235,7 @@ class WindFrameController:
         """
         qv = check_state(q, name="measured state q")
         wv = v.vector("wind", wind, 2)
-        L = self.kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
-        z = v.finite("reel_rate", reel_rate, unit="m/s")
+        L, z = tether_and_reel(self.kite, tether_length, reel_rate)
         psi = self._update_direction(wv)
         c, s = math.cos(psi), math.sin(psi)
         w_frame = np.array([c * wv[0] + s * wv[1], -s * wv[0] + c * wv[1]])
