@@ -52,6 +52,8 @@ from ..errors import ConfigurationError, PathAssumptionError, StateError
 from ..system.model import PHI_MAX, KiteParameters, check_state, wrap_angle
 from ..system.paths import Path
 from ..system.plants import InputKind
+from .interface import checked_options
+from .step_inputs import tether_and_reel
 from .types import PathFollowingController, StepEvent, StepEventKind, StepResult
 
 if TYPE_CHECKING:
@@ -197,8 +199,7 @@ class WindFrameController:
                 "controller must be a path-following controller (the controller contract with path and "
                 f"u_gamma_max, e.g. a kitempfc.MPFController), got {type(controller).__name__}"
             )
-        if options is not None and not isinstance(options, WindFrameOptions):
-            raise ConfigurationError(f"options must be a WindFrameOptions, got {type(options).__name__}")
+        opts = checked_options(options, WindFrameOptions)
         if check is not None and not callable(check):
             raise ConfigurationError(f"check must be a PathCheck (path, wind, reel_rate, tether_length), got {check!r}")
         if path is not None and (not isinstance(path, Path) or path.family is not controller.path.family):
@@ -206,7 +207,7 @@ class WindFrameController:
                 f"path must be a Path of the controller's family {controller.path.family.name!r}, got {path!r}"
             )
         self.controller = controller
-        self.options = options if options is not None else WindFrameOptions()
+        self.options = opts
         self._check: PathCheck = check if check is not None else TurnRateCheck(controller.kite, controller.u_gamma_max)
         self._fallbacks_of: dict[Path, tuple[Path, ...]] = {}  # nominal path -> its checked fallbacks
         self._make_fallbacks: Callable[[Path], Sequence[Path]]
@@ -345,8 +346,7 @@ class WindFrameController:
         """
         qv = check_state(q, name="measured state q")
         wv = v.vector("wind", wind, 2)
-        L = self.kite.tether_length if tether_length is None else v.positive("tether_length", tether_length, unit="m")
-        z = v.finite("reel_rate", reel_rate, unit="m/s")
+        L, z = tether_and_reel(self.kite, tether_length, reel_rate)
         psi = self._update_direction(wv)
         c, s = math.cos(psi), math.sin(psi)
         w_frame = np.array([c * wv[0] + s * wv[1], -s * wv[0] + c * wv[1]])
