@@ -51,18 +51,36 @@ def angle_triple(name: str, raw: object, *, unit: str, nonzero: bool = False) ->
 
     Errors name the entry (``sigma_q[phi]``) and the unit.
     """
-    if isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
-        parts: tuple[object, ...] = (raw, raw, raw)
-    elif isinstance(raw, (tuple, list, np.ndarray)):
+    a, b, c = entries(name, raw, ("theta", "phi", "gamma"), unit=unit, nonzero=nonzero)
+    return (a, b, c)
+
+
+def entries(
+    name: str, raw: object, labels: tuple[str, ...], *, unit: str, nonzero: bool = False, scalar: bool = True
+) -> tuple[float, ...]:
+    """One number (if ``scalar``) or one per label, as floats, each >= 0 (> 0 if ``nonzero``).
+
+    The per-entry standard deviations and noise densities of the configurations. Errors name
+    the entry (``sigma_q[phi]``) and the unit.
+    """
+    n = len(labels)
+    if scalar and isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool):
+        parts: tuple[object, ...] = (raw,) * n
+    elif isinstance(raw, (tuple, list)):
         parts = tuple(raw)
+    elif isinstance(raw, np.ndarray):
+        parts = tuple(raw.reshape(-1))
     else:
         parts = ()
-    if len(parts) != 3:
-        raise ConfigurationError(f"{name} must be one number or three (theta, phi, gamma) in {unit}, got {raw!r}")
+    if len(parts) != n:
+        word = _COUNT[n] if n < len(_COUNT) else str(n)
+        count = f"one number or {word}" if scalar else f"{word} numbers"
+        raise ConfigurationError(f"{name} must be {count} ({', '.join(labels)}) in {unit}, got {raw!r}")
     check = positive if nonzero else nonnegative
-    labels = ("theta", "phi", "gamma")
-    a, b, c = (check(f"{name}[{lab}]", p, unit=unit) for lab, p in zip(labels, parts, strict=True))  # type: ignore[arg-type]
-    return (a, b, c)
+    return tuple(check(f"{name}[{lab}]", p, unit=unit) for lab, p in zip(labels, parts, strict=True))  # type: ignore[arg-type]
+
+
+_COUNT = ("none", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
 
 
 def seed(name: str, value: object) -> int:

@@ -53,13 +53,6 @@ STATE = ("theta", "phi", "chi", "u", "delta", "w")
 ROWS = ("theta", "phi", "gamma", "kite_speed", "airspeed")
 
 
-def _positive_tuple(name: str, value: Any, size: int, unit: str) -> tuple[float, ...]:
-    arr = v.vector(name, value, size)
-    if not np.all(arr > 0):
-        raise ConfigurationError(f"{name} must be {size} numbers > 0 [{unit}], got {tuple(arr)}")
-    return tuple(float(a) for a in arr)
-
-
 @dataclass(frozen=True)
 class DynamicEstimatorConfig:
     r"""Configuration of :class:`DynamicKalmanEstimator` (frozen, validated, hashable).
@@ -119,6 +112,7 @@ class DynamicEstimatorConfig:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
+        positive = {"nonzero": True, "scalar": False}
         if not isinstance(self.model, DynamicSteeringModel):
             raise ConfigurationError(f"model must be a kitempfc DynamicSteeringModel, got {self.model!r}")
         put(self, "glide_ratio", v.positive("glide_ratio", self.glide_ratio))
@@ -128,12 +122,14 @@ class DynamicEstimatorConfig:
         put(self, "tether_length", v.positive("tether_length", self.tether_length, unit="m"))
         put(self, "initial_wind_speed", v.nonnegative("initial_wind_speed", self.initial_wind_speed, unit="m/s"))
         put(self, "initial_wind_direction", v.finite("initial_wind_direction", self.initial_wind_direction, unit="rad"))
-        put(self, "sigma_q", _positive_tuple("sigma_q", self.sigma_q, 3, "rad"))
+        put(self, "sigma_q", v.entries("sigma_q", self.sigma_q, ("theta", "phi", "gamma"), unit="rad", **positive))
         put(self, "sigma_kite_speed", v.positive("sigma_kite_speed", self.sigma_kite_speed, unit="m/s"))
         put(self, "sigma_airspeed", v.positive("sigma_airspeed", self.sigma_airspeed, unit="m/s"))
-        put(self, "process_densities", _positive_tuple("process_densities", self.process_densities, 5, "per sqrt(s)"))
+        densities = v.entries("process_densities", self.process_densities, STATE[:5], unit="per sqrt(s)", **positive)
+        put(self, "process_densities", densities)
         put(self, "process_wind", v.positive("process_wind", self.process_wind, unit="m/s/sqrt(s)"))
-        put(self, "initial_sigmas", _positive_tuple("initial_sigmas", self.initial_sigmas, 6, "state units"))
+        initial = v.entries("initial_sigmas", self.initial_sigmas, STATE, unit="state units", **positive)
+        put(self, "initial_sigmas", initial)
         put(
             self,
             "direction_time_constant",

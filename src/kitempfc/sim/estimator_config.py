@@ -22,14 +22,6 @@ __all__ = ["CHANNELS", "FilterUpdate", "KalmanEstimatorConfig", "model_airspeed"
 CHANNELS = ("theta", "phi", "gamma", "airspeed")
 
 
-def _as_triple(value: float | tuple[float, float, float]) -> tuple[float, float, float]:
-    """The three numbers of a validated per-channel field (``__post_init__`` stored a tuple)."""
-    if isinstance(value, tuple):
-        return value
-    f = float(value)
-    return (f, f, f)
-
-
 @dataclass(frozen=True)
 class KalmanEstimatorConfig:
     """Configuration of :class:`KalmanEstimator` (frozen, validated, hashable).
@@ -138,17 +130,17 @@ class KalmanEstimatorConfig:
     @property
     def measurement_sigmas(self) -> tuple[float, float, float]:
         """``sigma_q`` as three numbers ``(theta, phi, gamma)`` [rad]."""
-        return _as_triple(self.sigma_q)
+        return v.angle_triple("sigma_q", self.sigma_q, unit="rad")
 
     @property
     def process_densities(self) -> tuple[float, float, float]:
         """``process_q`` as three numbers ``(theta, phi, gamma)`` [rad/sqrt(s)]."""
-        return _as_triple(self.process_q)
+        return v.angle_triple("process_q", self.process_q, unit="rad/sqrt(s)")
 
     @property
     def initial_sigmas(self) -> tuple[float, float, float]:
         """``initial_sigma_q`` as three numbers ``(theta, phi, gamma)`` [rad]."""
-        return _as_triple(self.initial_sigma_q)
+        return v.angle_triple("initial_sigma_q", self.initial_sigma_q, unit="rad")
 
     @property
     def delay_samples(self) -> int:
