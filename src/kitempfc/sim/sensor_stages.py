@@ -3,7 +3,9 @@ sample-and-hold, dropouts, frozen channels.
 
 A stage sees a measurement as ten numbers ``(theta, phi, gamma, L, z, v_x, v_y,
 v_a, v_k, delta)`` (:func:`pack`), grouped in :class:`Channel`\\ s (one instrument each), and
-returns ten new numbers; NaN means "no new value" (a dropout). Stages are
+returns ten new numbers; NaN means "no new value" (a dropout). The packing is defined in
+:mod:`.channels`, the dropouts and frozen channels in :mod:`.fault_stages`; all are
+re-exported here. Stages are
 frozen dataclasses (configuration compared and hashed); their run state
 (generator, buffers) is rebuilt by ``reset()``. Formulas: ``docs/wind.md``.
 """
@@ -13,15 +15,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from enum import Enum
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .. import _validate as v
-from ..errors import ConfigurationError
-from .interfaces import Measurement
+from .channels import ALL_CHANNELS, SIZE, Channel, MeasurementStage, _set_channels, pack, unpack
+from .fault_stages import Dropout, Freeze, ScheduledDropout
 
 __all__ = [
     "ALL_CHANNELS",
@@ -39,106 +39,6 @@ __all__ = [
     "pack",
     "unpack",
 ]
-
-#: Entries of the packed measurement ``(theta, phi, gamma, L, z, v_x, v_y, v_a, v_k, delta)``.
-SIZE = 10
-
-
-class Channel(Enum):
-    """A measured quantity (one instrument): the entries of the packed measurement it owns."""
-
-    Q = "q"  #: (theta, phi, gamma) [rad]
-    L = "L"  #: tether length [m]
-    Z = "z"  #: reel rate [m/s]
-    WIND = "wind"  #: horizontal wind (v_x, v_y) [m/s]
-    AIRSPEED = "airspeed"  #: apparent wind speed at the kite v_a [m/s]
-    KITE_SPEED = "kite_speed"  #: kite speed over the ground v_k [m/s] (a GPS)
-    STEERING = "steering"  #: actual steering delta [-] (the steering actuator's position)
-
-    @property
-    def entries(self) -> slice:
-        """Slice of the packed measurement."""
-        return _SLICES[self]
-
-
-_SLICES = {
-    Channel.Q: slice(0, 3),
-    Channel.L: slice(3, 4),
-    Channel.Z: slice(4, 5),
-    Channel.WIND: slice(5, 7),
-    Channel.AIRSPEED: slice(7, 8),
-    Channel.KITE_SPEED: slice(8, 9),
-    Channel.STEERING: slice(9, 10),
-}
-
-#: Every channel, in packing order.
-ALL_CHANNELS: tuple[Channel, ...] = tuple(Channel)
-
-
-def _channels(name: str, raw: object) -> tuple[Channel, ...]:
-    items = (raw,) if isinstance(raw, Channel) else raw
-    if not isinstance(items, (tuple, list)) or not items or not all(isinstance(c, Channel) for c in items):
-        allowed = ", ".join(f"Channel.{c.name}" for c in Channel)
-        raise ConfigurationError(f"{name} must be a Channel or a non-empty tuple of them ({allowed}), got {raw!r}")
-    return tuple(dict.fromkeys(items))
-
-
-def _mask(channels: tuple[Channel, ...]) -> NDArray[np.bool_]:
-    m = np.zeros(SIZE, dtype=bool)
-    for c in channels:
-        m[c.entries] = True
-    return m
-
-
-def _intervals(name: str, raw: object) -> tuple[tuple[float, float], ...]:
-    items = raw if isinstance(raw, (tuple, list)) else None
-    if not items:
-        raise ConfigurationError(f"{name} must be a non-empty tuple of (start, end) pairs in s, got {raw!r}")
-    out = []
-    for it in items:
-        if not isinstance(it, (tuple, list)) or len(it) != 2:
-            raise ConfigurationError(f"{name} must be (start, end) pairs in s, got the entry {it!r}")
-        a = v.finite(f"{name} start", it[0], unit="s")
-        b = v.finite(f"{name} end", it[1], unit="s")
-        if not a < b:
-            raise ConfigurationError(f"{name} needs start < end, got ({a!r}, {b!r})")
-        out.append((a, b))
-    return tuple(out)
-
-
-def _inside(t: float, intervals: tuple[tuple[float, float], ...]) -> bool:
-    return any(a <= t < b for a, b in intervals)
-
-
-def pack(m: Measurement) -> NDArray[np.float64]:
-    """The ten numbers ``(theta, phi, gamma, L, z, v_x, v_y, v_a, v_k, delta)`` of a measurement (a new array)."""
-    y = np.empty(SIZE)
-    y[0:3] = m.q
-    y[3] = m.L
-    y[4] = m.z
-    y[5:7] = m.wind
-    y[7] = m.airspeed
-    y[8] = m.kite_speed
-    y[9] = m.steering
-    return y
-
-
-def unpack(t: float, y: NDArray[np.float64]) -> Measurement:
-    """The :class:`Measurement` at ``t`` [s] of ten packed numbers."""
-    return Measurement(t, y[0:3].copy(), float(y[3]), float(y[4]), y[5:7].copy(), float(y[7]), float(y[8]), float(y[9]))
-
-
-@runtime_checkable
-class MeasurementStage(Protocol):
-    """One step of a :class:`SensorChain`: ten packed numbers in, ten out."""
-
-    def reset(self) -> None:
-        """Start a run."""
-        ...
-
-    def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Map the packed measurement ``y`` at time ``t`` [s] (do not modify ``y``)."""
-        ...
 
 
 class GaussianDraws:
@@ -314,9 +214,7 @@ class Latency:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delay", v.nonnegative("latency delay", self.delay, unit="s"))
-        ch = _channels("latency channels", self.channels)
-        object.__setattr__(self, "channels", ch)
-        object.__setattr__(self, "_mask", _mask(ch))
+        _set_channels(self, "latency channels")
         self.reset()
 
     def reset(self) -> None:
@@ -362,9 +260,7 @@ class SampleHold:
     def __post_init__(self) -> None:
         object.__setattr__(self, "period", v.positive("sample-and-hold period", self.period, unit="s"))
         object.__setattr__(self, "offset", v.finite("sample-and-hold offset", self.offset, unit="s"))
-        ch = _channels("sample-and-hold channels", self.channels)
-        object.__setattr__(self, "channels", ch)
-        object.__setattr__(self, "_mask", _mask(ch))
+        _set_channels(self, "sample-and-hold channels")
         self.reset()
 
     def reset(self) -> None:
@@ -381,127 +277,4 @@ class SampleHold:
             self._held[0] = y[self._mask].copy()
         else:
             out[self._mask] = self._held[0]
-        return out
-
-
-@dataclass(frozen=True)
-class Dropout:
-    """Random dropouts: at each sample, with probability ``probability``, the channels become NaN.
-
-    One uniform number per sample from ``numpy.random.default_rng(seed)`` (re-seeded by
-    :meth:`reset`); all the stage's channels drop together.
-
-    Parameters
-    ----------
-    probability : float
-        ``0 <= p <= 1``.
-    channels : Channel or tuple of Channel
-        Default all.
-    seed : int
-        >= 0.
-    """
-
-    probability: float
-    channels: Channel | tuple[Channel, ...] = ALL_CHANNELS
-    seed: int = 0
-    _mask: NDArray[np.bool_] = field(init=False, repr=False, compare=False)
-    _rng: np.random.Generator = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        p = v.nonnegative("dropout probability", self.probability)
-        if p > 1.0:
-            raise ConfigurationError(f"dropout probability must be <= 1, got {p!r}")
-        object.__setattr__(self, "probability", p)
-        object.__setattr__(self, "seed", v.seed("dropout seed", self.seed))
-        ch = _channels("dropout channels", self.channels)
-        object.__setattr__(self, "channels", ch)
-        object.__setattr__(self, "_mask", _mask(ch))
-        self.reset()
-
-    def reset(self) -> None:
-        """Re-seed: the next run drops the same samples."""
-        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
-
-    def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``y`` with the channels NaN at a dropped sample."""
-        out = y.copy()
-        if self._rng.random() < self.probability:
-            out[self._mask] = math.nan
-        return out
-
-
-@dataclass(frozen=True)
-class ScheduledDropout:
-    """The channels are NaN for ``start <= t < end`` of each interval (a scheduled outage).
-
-    Parameters
-    ----------
-    intervals : tuple of (start, end)
-        [s], ``start < end``.
-    channels : Channel or tuple of Channel
-        Default all.
-    """
-
-    intervals: tuple[tuple[float, float], ...]
-    channels: Channel | tuple[Channel, ...] = ALL_CHANNELS
-    _mask: NDArray[np.bool_] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "intervals", _intervals("dropout intervals", self.intervals))
-        ch = _channels("dropout channels", self.channels)
-        object.__setattr__(self, "channels", ch)
-        object.__setattr__(self, "_mask", _mask(ch))
-
-    def reset(self) -> None:
-        """Nothing to reset."""
-
-    def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``y`` with the channels NaN inside an interval."""
-        out = y.copy()
-        if _inside(t, self.intervals):
-            out[self._mask] = math.nan
-        return out
-
-
-@dataclass(frozen=True)
-class Freeze:
-    """A stuck sensor: inside each interval the channels repeat their value of the last sample before it.
-
-    A fault the estimator cannot see (the values are finite). If the first
-    sample of a run falls inside an interval, its own value is frozen.
-
-    Parameters
-    ----------
-    intervals : tuple of (start, end)
-        [s], ``start < end``; stuck for ``start <= t < end``.
-    channels : Channel or tuple of Channel
-        Default all.
-    """
-
-    intervals: tuple[tuple[float, float], ...]
-    channels: Channel | tuple[Channel, ...] = ALL_CHANNELS
-    _mask: NDArray[np.bool_] = field(init=False, repr=False, compare=False)
-    _state: list[NDArray[np.float64] | None] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "intervals", _intervals("freeze intervals", self.intervals))
-        ch = _channels("freeze channels", self.channels)
-        object.__setattr__(self, "channels", ch)
-        object.__setattr__(self, "_mask", _mask(ch))
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the last value."""
-        object.__setattr__(self, "_state", [None])
-
-    def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``y``, with the channels stuck inside an interval."""
-        st = self._state
-        out = y.copy()
-        if _inside(t, self.intervals):
-            if st[0] is None:
-                st[0] = y[self._mask].copy()
-            out[self._mask] = st[0]
-        else:
-            st[0] = y[self._mask].copy()
         return out
