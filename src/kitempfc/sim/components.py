@@ -25,7 +25,7 @@ from ..errors import ConfigurationError, StateError
 from ..system.plants import PlantState
 from ..system.wind import WindModel
 from .interfaces import Actuator, Estimate, Measurement
-from .sensor_stages import GaussianDraws
+from .sensor_stages import GaussianDraws, pack, unpack
 
 __all__ = [
     "ActuatorChain",
@@ -88,24 +88,24 @@ class GaussianNoiseSensor(GaussianDraws):
     sigma_wind: float = 0.0
     seed: int = 0
     _sigma: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _entries: NDArray[np.intp] = field(init=False, repr=False, compare=False)
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
-        object.__setattr__(self, "sigma_q", sq)
-        object.__setattr__(self, "sigma_L", v.nonnegative("sigma_L", self.sigma_L, unit="m"))
-        object.__setattr__(self, "sigma_wind", v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s"))
-        v.seed("sensor seed", self.seed)
-        object.__setattr__(self, "_sigma", np.array([*sq, self.sigma_L, self.sigma_wind, self.sigma_wind]))
+        sq, s = self._sigmas({"sigma_L": "m", "sigma_wind": "m/s"})
+        object.__setattr__(self, "seed", v.seed("sensor seed", self.seed))
+        sigma = [*sq, s["sigma_L"], s["sigma_wind"], s["sigma_wind"]]
+        object.__setattr__(self, "_sigma", np.array(sigma))
+        object.__setattr__(self, "_entries", _NOISY_ENTRIES)
         self.reset()
 
     def measure(self, t: float, state: PlantState, *, reel_rate: float, wind: NDArray[np.float64]) -> Measurement:
         """The noisy measurement (new arrays; the plant's are not modified)."""
-        n = self.draw()
-        q = state.q + n[:3]
-        L = float(state.L + n[3])
-        w = np.asarray(wind, dtype=float) + n[4:6]
-        return Measurement(t, q, L, reel_rate, w)
+        return unpack(t, self.perturb(pack(Measurement(t, state.q, state.L, reel_rate, wind))))
+
+
+#: Entries of the packed measurement :class:`GaussianNoiseSensor` perturbs: ``(theta, phi, gamma, L, v_x, v_y)``.
+_NOISY_ENTRIES = np.array([0, 1, 2, 3, 5, 6])
 
 
 # ---------------------------------------------------------------- estimators

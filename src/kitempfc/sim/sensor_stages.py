@@ -44,14 +44,31 @@ __all__ = [
 class GaussianDraws:
     """Seeded Gaussian noise of a frozen dataclass: ``sigma * n``, ``n`` standard normal, one per entry of ``_sigma``.
 
-    The class defines ``seed`` (>= 0) and, in its ``__post_init__``, ``_sigma`` (the standard
-    deviation of each drawn number) and then calls :meth:`reset`; the numbers come from
+    The class defines ``sigma_q`` and ``seed`` (>= 0) and, in its ``__post_init__``, validates
+    them (:meth:`_sigmas`, :func:`~kitempfc._validate.seed`), sets ``_sigma`` (the standard
+    deviation of each drawn number) and ``_entries`` (the entry of the packed measurement each
+    perturbs) and then calls :meth:`reset`; the numbers come from
     ``numpy.random.default_rng(seed)``, in the order of ``_sigma``.
     """
 
+    sigma_q: float | tuple[float, float, float]
     seed: int
     _sigma: NDArray[np.float64]
+    _entries: NDArray[np.intp]
     _rng: np.random.Generator
+
+    def _sigmas(self, units: dict[str, str]) -> tuple[tuple[float, float, float], dict[str, float]]:
+        """Validate and store ``sigma_q`` [rad] and the fields named in ``units`` (>= 0, in that unit).
+
+        Returns the stored values: ``sigma_q`` (three numbers) and the others by name.
+        """
+        out: dict[str, float] = {}
+        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
+        object.__setattr__(self, "sigma_q", sq)
+        for name, unit in units.items():
+            out[name] = v.nonnegative(name, getattr(self, name), unit=unit)
+            object.__setattr__(self, name, out[name])
+        return sq, out
 
     def reset(self) -> None:
         """Re-seed: the next run repeats the noise."""
@@ -60,6 +77,12 @@ class GaussianDraws:
     def draw(self) -> NDArray[np.float64]:
         """The next noise sample, ``sigma * n`` (a new array)."""
         return self._sigma * self._rng.standard_normal(self._sigma.size)
+
+    def perturb(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The packed measurement ``y`` with the next noise sample added to its entries (a new array)."""
+        out = y.copy()
+        out[self._entries] += self.draw()
+        return out
 
 
 @dataclass(frozen=True)
@@ -100,26 +123,20 @@ class Noise(GaussianDraws):
     sigma_kite_speed: float = 0.0
     sigma_steering: float = 0.0
     _sigma: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _entries: NDArray[np.intp] = field(init=False, repr=False, compare=False)
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
     _extra: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _rng_extra: np.random.Generator = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        sq = v.angle_triple("sigma_q", self.sigma_q, unit="rad")
-        object.__setattr__(self, "sigma_q", sq)
-        sl = v.nonnegative("sigma_L", self.sigma_L, unit="m")
-        sz = v.nonnegative("sigma_z", self.sigma_z, unit="m/s")
-        sw = v.nonnegative("sigma_wind", self.sigma_wind, unit="m/s")
-        sa = v.nonnegative("sigma_airspeed", self.sigma_airspeed, unit="m/s")
-        for name, val in (("sigma_L", sl), ("sigma_z", sz), ("sigma_wind", sw), ("sigma_airspeed", sa)):
-            object.__setattr__(self, name, val)
-        sk = v.nonnegative("sigma_kite_speed", self.sigma_kite_speed, unit="m/s")
-        sd = v.nonnegative("sigma_steering", self.sigma_steering)
-        object.__setattr__(self, "sigma_kite_speed", sk)
-        object.__setattr__(self, "sigma_steering", sd)
+        units = {"sigma_L": "m", "sigma_z": "m/s", "sigma_wind": "m/s", "sigma_airspeed": "m/s"}
+        sq, s = self._sigmas({**units, "sigma_kite_speed": "m/s", "sigma_steering": ""})
         object.__setattr__(self, "seed", v.seed("noise seed", self.seed))
-        object.__setattr__(self, "_sigma", np.array([*sq, sl, sz, sw, sw, sa]))
-        object.__setattr__(self, "_extra", np.array([sk, sd]))
+        sw = s["sigma_wind"]
+        sigma = [*sq, s["sigma_L"], s["sigma_z"], sw, sw, s["sigma_airspeed"]]
+        object.__setattr__(self, "_sigma", np.array(sigma))
+        object.__setattr__(self, "_entries", np.arange(8))
+        object.__setattr__(self, "_extra", np.array([s["sigma_kite_speed"], s["sigma_steering"]]))
         self.reset()
 
     def reset(self) -> None:
@@ -129,8 +146,7 @@ class Noise(GaussianDraws):
 
     def apply(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y + sigma * n``."""
-        out = y.copy()
-        out[:8] += self.draw()
+        out = self.perturb(y)
         if self._extra[0] > 0.0 or self._extra[1] > 0.0:
             out[8:10] += self._extra * self._rng_extra.standard_normal(2)
         return out
