@@ -30,7 +30,6 @@ affected) and ``faults_solver`` (steps limited).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,7 +38,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConfigurationError
+from ..sim.channels import Channel, channel_mask, pack, unpack
 from ..sim.components import PassThroughEstimator
+from ..sim.fault_stages import Hold, dropped
 from ..sim.interfaces import Estimate, Estimator, Measurement, Sensor
 from ..system.plants import PlantState
 
@@ -134,11 +135,24 @@ class FaultCounts:
         }
 
 
+#: Entries a freeze repeats: the state, the tether length, the wind and the airspeed.
+_FROZEN = channel_mask((Channel.Q, Channel.L, Channel.WIND, Channel.AIRSPEED))
+#: Entries a dropout empties: all but the reel rate.
+_DROPPED = ~channel_mask((Channel.Z,))
+#: Entries a faulted sample (and :class:`HoldLastEstimator`) does not pass on: the kite speed and the steering.
+_UNREPORTED = channel_mask((Channel.KITE_SPEED, Channel.STEERING))
+
+
 @dataclass(frozen=True)
 class FaultySensor:
     """Wraps a sensor and injects NaN values, freezes and dropouts at seeded random samples.
 
-    ``counts`` holds the run's :class:`FaultCounts` (rebuilt by :meth:`reset`).
+    On the packed measurement (:mod:`kitempfc.sim.channels`): a freeze repeats the last unfaulted
+    state, tether length, wind and airspeed (a :class:`~kitempfc.sim.fault_stages.Hold`), a
+    dropout empties every entry but the reel rate, a NaN fault one entry of ``(theta, phi,
+    gamma)`` (:func:`~kitempfc.sim.fault_stages.dropped`); a faulted sample reports neither the
+    kite speed nor the steering. ``counts`` holds the run's :class:`FaultCounts` (rebuilt by
+    :meth:`reset`).
     """
 
     inner: Sensor
@@ -151,7 +165,7 @@ class FaultySensor:
         """Re-seed the fault schedule and the inner sensor; zero the counts."""
         self.inner.reset()
         self._state.clear()
-        self._state.update(rng=np.random.default_rng(self.seed), k=0, frozen=0, dropout=0, last=None)
+        self._state.update(rng=np.random.default_rng(self.seed), k=0, frozen=0, dropout=0, last=Hold(_FROZEN))
         self.counts.nan = self.counts.frozen = self.counts.dropout = self.counts.solver = 0
 
     def measure(self, t: float, state: PlantState, *, reel_rate: float, wind: NDArray[np.float64]) -> Measurement:
@@ -168,22 +182,23 @@ class FaultySensor:
                 st["frozen"] = cfg.freeze_samples
             elif draws[1] < cfg.dropout_rate:
                 st["dropout"] = cfg.dropout_samples
-        if st["frozen"] > 0 and st["last"] is not None:
+        last: Hold = st["last"]
+        if st["frozen"] > 0 and last.value is not None:
             st["frozen"] -= 1
             self.counts.frozen += 1
-            last: Measurement = st["last"]
-            return Measurement(t, last.q.copy(), last.L, m.z, last.wind.copy(), last.airspeed)
+            return unpack(t, dropped(last.repeat(pack(m)), _UNREPORTED))
         st["frozen"] = 0
         if st["dropout"] > 0:
             st["dropout"] -= 1
             self.counts.dropout += 1
-            return Measurement(t, np.full(3, math.nan), math.nan, m.z, np.full(2, math.nan), math.nan)
-        st["last"] = m
+            return unpack(t, dropped(pack(m), _DROPPED))
+        y = pack(m)
+        last.keep(y)
         if not first and draws[2] < cfg.nan_rate:
             self.counts.nan += 1
-            q = np.array(m.q, dtype=float)
-            q[int(draws[3] * 3) % 3] = math.nan
-            return Measurement(m.t, q, m.L, m.z, m.wind, m.airspeed)
+            mask = _UNREPORTED.copy()
+            mask[int(draws[3] * 3) % 3] = True
+            return unpack(m.t, dropped(y, mask))
         return m
 
 
@@ -192,8 +207,10 @@ class HoldLastEstimator:
     """Hands the inner estimator the last finite value of each measured quantity (state, tether length, wind).
 
     A measurement whose ``q`` has a NaN entry is replaced by the last finite ``q`` as a
-    whole (likewise ``L`` and the wind); before the first finite value a NaN passes on.
-    ``held`` counts the samples at which something was held.
+    whole (likewise ``L`` and the wind: a :class:`~kitempfc.sim.fault_stages.Hold` each);
+    before the first finite value a NaN passes on. The reel rate and the airspeed pass as
+    measured, the kite speed and the steering not at all. ``held`` counts the samples at which
+    something was held.
     """
 
     inner: Estimator = field(default_factory=PassThroughEstimator)
@@ -203,7 +220,8 @@ class HoldLastEstimator:
         """Forget the held values."""
         self.inner.reset()
         self._state.clear()
-        self._state.update(q=None, L=None, wind=None, held=0)
+        holds = tuple(Hold(channel_mask((c,))) for c in (Channel.Q, Channel.L, Channel.WIND))
+        self._state.update(holds=holds, held=0)
 
     @property
     def held(self) -> int:
@@ -213,23 +231,15 @@ class HoldLastEstimator:
     def estimate(self, measurement: Measurement, *, command: NDArray[np.float64] | None) -> Estimate:
         """The inner estimate of the measurement with its non-finite parts replaced by the last finite ones."""
         st = self._state
-        m = measurement
+        y = pack(measurement)
         held = False
-        q, L, wind = m.q, m.L, m.wind
-        if np.all(np.isfinite(q)):
-            st["q"] = q
-        elif st["q"] is not None:
-            q, held = st["q"], True
-        if math.isfinite(L):
-            st["L"] = L
-        elif st["L"] is not None:
-            L, held = st["L"], True
-        if np.all(np.isfinite(wind)):
-            st["wind"] = wind
-        elif st["wind"] is not None:
-            wind, held = st["wind"], True
+        for hold in st["holds"]:
+            if np.all(np.isfinite(y[hold.mask])):
+                hold.keep(y)
+            elif hold.value is not None:
+                y, held = hold.repeat(y), True
         st["held"] += int(held)
-        return self.inner.estimate(Measurement(m.t, q, L, m.z, wind, m.airspeed), command=command)
+        return self.inner.estimate(unpack(measurement.t, dropped(y, _UNREPORTED)), command=command)
 
 
 class SolverFaultController:
