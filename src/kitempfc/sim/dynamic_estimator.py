@@ -28,7 +28,6 @@ and ``docs/estimation.md``.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,8 +41,8 @@ from ..ocp.dynamic_steering import GRAVITY, air_relative
 from ..system.model import wind_components, wrap_angle
 from .dynamic_estimator_config import ROWS, STATE, DynamicEstimatorConfig
 from .estimator_config import FilterUpdate
-from .estimators import _make_ekf, _reading
 from .interfaces import Estimate, Measurement
+from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading
 
 __all__ = ["ROWS", "STATE", "DynamicEstimatorConfig", "DynamicKalmanEstimator"]
 
@@ -106,13 +105,16 @@ def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Funct
 
 
 @dataclass(frozen=True)
-class DynamicKalmanEstimator:
+class DynamicKalmanEstimator(_KalmanRun):
     """Extended Kalman filter of the dynamic steering model's state and the effective wind; an ``Estimator``.
 
     The field is the configuration (compared, hashed); the filter's run state is rebuilt by
     :meth:`reset`. Besides :meth:`estimate`: :attr:`state`, :attr:`covariance`,
-    :attr:`last_update`, :attr:`resets`, :attr:`wind_direction`.
+    :attr:`last_update` (its channels index :data:`ROWS`), :attr:`resets`, :attr:`wind_direction`.
     """
+
+    _steering_name = "delta_set"
+    _snap_first_direction = False
 
     config: DynamicEstimatorConfig = field(default_factory=DynamicEstimatorConfig)
     _transition: ca.Function = field(init=False, repr=False, compare=False)
@@ -132,28 +134,7 @@ class DynamicKalmanEstimator:
     # ------------------------------------------------------------ run state
     def reset(self) -> None:
         """Forget the filter: the next measurement initialises it."""
-        cfg = self.config
-        object.__setattr__(
-            self,
-            "_run",
-            {
-                "kf": None,
-                "t": math.nan,
-                "pending": deque([0.0] * cfg.delay_samples),
-                "dir": np.array([math.cos(cfg.initial_wind_direction), math.sin(cfg.initial_wind_direction)]),
-                "dir_seen": False,
-                "L": cfg.tether_length,
-                "z": 0.0,
-                "resets": 0,
-                "speed_seen": False,
-                "update": FilterUpdate(math.nan, (), np.zeros(0), np.zeros((0, 0)), math.nan),
-            },
-        )
-
-    @property
-    def resets(self) -> int:
-        """Restarts of a diverged filter since :meth:`reset`."""
-        return int(self._run["resets"])
+        self._new_run(speed_seen=False)
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -166,18 +147,6 @@ class DynamicKalmanEstimator:
         """Filter covariance after the latest sample (a copy; NaN before the first)."""
         kf = self._run["kf"]
         return np.full((6, 6), math.nan) if kf is None else np.array(kf.P, dtype=float)
-
-    @property
-    def last_update(self) -> FilterUpdate:
-        """The measurement update of the latest sample (rows index :data:`ROWS`)."""
-        update: FilterUpdate = self._run["update"]
-        return update
-
-    @property
-    def wind_direction(self) -> float:
-        """The low-passed wind direction ``psi`` [rad]."""
-        d = self._run["dir"]
-        return math.atan2(float(d[1]), float(d[0]))
 
     # ------------------------------------------------------------- helpers
     def _params(self, dset: float) -> NDArray[np.float64]:
@@ -192,27 +161,6 @@ class DynamicKalmanEstimator:
         x[4] = min(max(x[4], -1.0), 1.0)
         x[5] = max(x[5], 0.0)
         return x
-
-    def _wind_direction_update(self, wind: NDArray[np.float64]) -> None:
-        run = self._run
-        if wind.shape != (2,) or not np.all(np.isfinite(wind)):
-            return
-        norm = float(np.hypot(wind[0], wind[1]))
-        if norm < 1e-6:
-            return
-        unit = wind / norm
-        tc = self.config.direction_time_constant
-        if tc == 0.0:
-            d = unit
-        else:
-            alpha = self.config.dt / (tc + self.config.dt)
-            d = (1.0 - alpha) * run["dir"] + alpha * unit
-            n = float(np.hypot(d[0], d[1]))
-            d = unit if n < 1e-9 else d / n
-        run["dir"], run["dir_seen"] = d, True
-
-    def _healthy(self, kf: Any) -> bool:
-        return bool(np.all(np.isfinite(kf.x)) and np.all(np.isfinite(kf.P)) and np.all(np.diag(kf.P) >= 0.0))
 
     def _start(self, m: _Reading, previous: NDArray[np.float64] | None) -> Any:
         """A filter started at the measurement (course and kite speed give ``chi``, ``u``), else ``previous``."""
@@ -252,26 +200,12 @@ class DynamicKalmanEstimator:
             If the measurement is malformed, the time since the previous one is not ``dt``, or
             ``command`` is not two finite numbers.
         """
-        cfg, run = self.config, self._run
+        run = self._run
         m = _Reading.of(measurement)
-        dset = 0.0
-        if command is not None:
-            c = np.asarray(command, dtype=float).reshape(-1)
-            if c.size != 2 or not np.all(np.isfinite(c)):
-                raise ConfigurationError(f"command must be two finite numbers (u_tau, delta_set), got {command!r}")
-            dset = float(c[1])
-        acting = dset
-        if cfg.delay_samples:
-            run["pending"].append(dset)
-            acting = run["pending"].popleft()
+        acting = self._acting(command)
         kf: Any = run["kf"]
         if kf is not None:
-            gap = m.t - run["t"]
-            if abs(gap - cfg.dt) > 1e-6 * cfg.dt:
-                raise ConfigurationError(
-                    f"measurements must arrive every dt = {cfg.dt} s (the estimator's sample time), "
-                    f"got {gap!r} s between t = {run['t']!r} and t = {m.t!r}"
-                )
+            self._check_gap(m.t)
             kf.predict(u=self._params(acting))
             kf.x = self._project(np.asarray(kf.x, dtype=float).reshape(-1))
         run["t"] = m.t
@@ -288,7 +222,7 @@ class DynamicKalmanEstimator:
                 run["resets"] += 1
             kf = self._start(m, None if kf is None else _finite_or_none(kf.x))
             run["kf"] = kf
-            run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            run["update"] = _no_update(m.t)
         else:
             self._update(kf, m)
             if not self._healthy(kf):
@@ -322,7 +256,7 @@ class DynamicKalmanEstimator:
         sigmas = (*cfg.sigma_q, cfg.sigma_kite_speed, cfg.sigma_airspeed)
         rows = [i for i, val in enumerate(values) if math.isfinite(val)]
         if not rows:
-            self._run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            self._run["update"] = _no_update(m.t)
             return
         y_all, jac = self._outputs(kf.x, self._params(0.0))
         hx = np.asarray(y_all, dtype=float).reshape(-1)[rows]
@@ -383,8 +317,3 @@ class _Reading:
             kite_speed=_reading("measurement kite_speed", m.kite_speed, "m/s"),
             steering=_reading("measurement steering", m.steering, "-"),
         )
-
-
-def _finite_or_none(x: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    x = np.asarray(x, dtype=float).reshape(-1)
-    return x if np.all(np.isfinite(x)) else None

@@ -35,7 +35,6 @@ from the measurement and the initial covariance; :attr:`KalmanEstimator.resets` 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,43 +47,13 @@ from ..errors import ConfigurationError
 from ..system.model import dynamics, speed, wind_components, wrap_angle
 from .estimator_config import CHANNELS, FilterUpdate, KalmanEstimatorConfig, model_airspeed
 from .interfaces import Estimate, Measurement
+from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading
 
 __all__ = ["FilterUpdate", "KalmanEstimator", "KalmanEstimatorConfig", "model_airspeed"]
 
 
 _AIRSPEED = CHANNELS.index("airspeed")
 _GAMMA = CHANNELS.index("gamma")
-
-
-def _make_ekf(dim_x: int, transition: ca.Function) -> Any:
-    """filterpy's EKF whose prediction goes through the RK4 map and its Jacobian.
-
-    filterpy is an optional dependency (the ``realistic`` extra): imported here, so that
-    ``import kitempfc`` works without it, and a missing install is a clear error.
-    """
-    try:
-        from filterpy.kalman import ExtendedKalmanFilter
-    except ImportError as exc:  # pragma: no cover - the test environment has the extra
-        raise ConfigurationError(
-            "KalmanEstimator needs filterpy (pip install 'kitempfc[realistic]'), which is not installed"
-        ) from exc
-
-    class _EKF(ExtendedKalmanFilter):
-        def predict_x(self, u: Any = 0) -> None:
-            """``x <- f(x, p)`` and ``F <- df/dx`` at the prior, ``u`` being the parameter vector ``p``."""
-            x_next, jac = transition(self.x, u)
-            self.x: NDArray[np.float64] = np.asarray(x_next, dtype=float).reshape(-1)
-            self.F = np.asarray(jac, dtype=float)
-
-    return _EKF(dim_x=dim_x, dim_z=3)
-
-
-def _reading(name: str, value: object, unit: str) -> float:
-    """A measured number as a float (NaN and infinities allowed: no value this sample)."""
-    try:
-        return float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be a real number in {unit} (NaN: not measured), got {value!r}") from exc
 
 
 def _build_functions(cfg: KalmanEstimatorConfig) -> tuple[ca.Function, ca.Function]:
@@ -126,7 +95,7 @@ def _build_functions(cfg: KalmanEstimatorConfig) -> tuple[ca.Function, ca.Functi
 
 
 @dataclass(frozen=True)
-class KalmanEstimator:
+class KalmanEstimator(_KalmanRun):
     """Extended Kalman filter of ``(theta, phi, gamma)`` and the effective wind speed; an ``Estimator``.
 
     Parameters
@@ -156,27 +125,7 @@ class KalmanEstimator:
     # ------------------------------------------------------------ run state
     def reset(self) -> None:
         """Forget the filter: the next measurement initialises it."""
-        cfg = self.config
-        object.__setattr__(
-            self,
-            "_run",
-            {
-                "kf": None,
-                "t": math.nan,
-                "pending": deque([0.0] * cfg.delay_samples),
-                "dir": np.array([math.cos(cfg.initial_wind_direction), math.sin(cfg.initial_wind_direction)]),
-                "dir_seen": False,
-                "L": cfg.tether_length,
-                "z": 0.0,
-                "resets": 0,
-                "update": FilterUpdate(math.nan, (), np.zeros(0), np.zeros((0, 0)), math.nan),
-            },
-        )
-
-    @property
-    def resets(self) -> int:
-        """Restarts of a diverged filter (non-finite state or covariance) since :meth:`reset`."""
-        return int(self._run["resets"])
+        self._new_run()
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -190,18 +139,6 @@ class KalmanEstimator:
         kf = self._run["kf"]
         n = self.config.state_dim
         return np.full((n, n), math.nan) if kf is None else np.array(kf.P, dtype=float)
-
-    @property
-    def last_update(self) -> FilterUpdate:
-        """The measurement update of the latest sample."""
-        update: FilterUpdate = self._run["update"]
-        return update
-
-    @property
-    def wind_direction(self) -> float:
-        """The low-passed wind direction ``psi`` [rad] (towards which the wind blows, from x)."""
-        d = self._run["dir"]
-        return math.atan2(float(d[1]), float(d[0]))
 
     # ------------------------------------------------------------- helpers
     def _initial_covariance(self, measured: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -238,31 +175,9 @@ class KalmanEstimator:
         x[3] = max(x[3], 0.0)
         return x
 
-    def _wind_direction_update(self, wind: NDArray[np.float64]) -> None:
-        """Low-pass the unit vector of the measured ground wind (a circular mean, no wrap issue)."""
-        run = self._run
-        if wind.shape != (2,) or not np.all(np.isfinite(wind)):
-            return
-        norm = float(np.hypot(wind[0], wind[1]))
-        if norm < 1e-6:  # no direction in a calm
-            return
-        unit = wind / norm
-        tc = self.config.direction_time_constant
-        if not run["dir_seen"] or tc == 0.0:
-            d = unit
-        else:
-            alpha = self.config.dt / (tc + self.config.dt)
-            d = (1.0 - alpha) * run["dir"] + alpha * unit
-            n = float(np.hypot(d[0], d[1]))
-            d = unit if n < 1e-9 else d / n
-        run["dir"], run["dir_seen"] = d, True
-
     def _params(self, u_gamma: float) -> NDArray[np.float64]:
         run = self._run
         return np.array([u_gamma, self.wind_direction, run["L"], run["z"], self.config.dt])
-
-    def _healthy(self, kf: Any) -> bool:
-        return bool(np.all(np.isfinite(kf.x)) and np.all(np.isfinite(kf.P)) and np.all(np.diag(kf.P) >= 0.0))
 
     # ----------------------------------------------------------- the filter
     def estimate(self, measurement: Measurement, *, command: NDArray[np.float64] | None) -> Estimate:
@@ -275,7 +190,7 @@ class KalmanEstimator:
             since the previous measurement is not the configured ``dt``, or ``command`` is not
             two finite numbers.
         """
-        cfg, run = self.config, self._run
+        run = self._run
         m = measurement
         t = v.finite("measurement time t", m.t, unit="s")
         try:
@@ -285,25 +200,10 @@ class KalmanEstimator:
             raise ConfigurationError(f"measurement q and wind must be real arrays, got {m.q!r}, {m.wind!r}") from exc
         if q.size != 3:
             raise ConfigurationError(f"measurement q must have 3 entries (theta, phi, gamma), got {q.size}")
-        u_gamma = 0.0
-        if command is not None:
-            c = np.asarray(command, dtype=float).reshape(-1)
-            if c.size != 2 or not np.all(np.isfinite(c)):
-                raise ConfigurationError(f"command must be two finite numbers (u_tau, u_gamma), got {command!r}")
-            u_gamma = float(c[1])
-        acting = u_gamma
-        if cfg.delay_samples:
-            run["pending"].append(u_gamma)
-            acting = run["pending"].popleft()
-
+        acting = self._acting(command)
         kf: Any = run["kf"]
         if kf is not None:
-            gap = t - run["t"]
-            if abs(gap - cfg.dt) > 1e-6 * cfg.dt:
-                raise ConfigurationError(
-                    f"measurements must arrive every dt = {cfg.dt} s (the estimator's sample time), "
-                    f"got {gap!r} s between t = {run['t']!r} and t = {t!r}"
-                )
+            self._check_gap(t)
             # predict over the past sample with its inputs (direction, L, z of the previous sample)
             kf.predict(u=self._params(acting))
             kf.x = self._project(kf.x)
@@ -318,14 +218,14 @@ class KalmanEstimator:
         if kf is None or not self._healthy(kf):
             if kf is not None:
                 run["resets"] += 1
-            kf = self._start(q, None if kf is None else self._finite_or_none(kf.x))
+            kf = self._start(q, None if kf is None else _finite_or_none(kf.x))
             run["kf"] = kf
-            run["update"] = FilterUpdate(t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            run["update"] = _no_update(t)
         else:
             self._update(kf, t, q, _reading("measurement airspeed", m.airspeed, "m/s"))
             if not self._healthy(kf):
                 run["resets"] += 1
-                kf = self._start(q, self._finite_or_none(kf.x_prior))
+                kf = self._start(q, _finite_or_none(kf.x_prior))
                 run["kf"] = kf
         x = kf.x
         w = float(x[3])
@@ -335,11 +235,6 @@ class KalmanEstimator:
             float(run["z"]),
             w * run["dir"].copy(),
         )
-
-    @staticmethod
-    def _finite_or_none(x: NDArray[np.float64]) -> NDArray[np.float64] | None:
-        x = np.asarray(x, dtype=float).reshape(-1)
-        return x if np.all(np.isfinite(x)) else None
 
     def _update(self, kf: Any, t: float, q: NDArray[np.float64], airspeed: float) -> None:
         """Joseph-form update with the valid rows; the heading innovation wrapped."""
@@ -360,7 +255,7 @@ class KalmanEstimator:
             H = np.vstack([H, np.asarray(da, dtype=float).reshape(1, n)])
             sig.append(cfg.sigma_airspeed)
         if not rows:
-            self._run["update"] = FilterUpdate(t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            self._run["update"] = _no_update(t)
             return
         wrap_row = rows.index(_GAMMA) if _GAMMA in rows else -1
 
