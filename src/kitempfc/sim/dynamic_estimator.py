@@ -42,7 +42,7 @@ from ..system.model import wind_components, wrap_angle
 from .dynamic_estimator_config import ROWS, STATE, DynamicEstimatorConfig
 from .estimator_config import FilterUpdate
 from .interfaces import Estimate, Measurement
-from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading
+from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading, _rk4
 
 __all__ = ["ROWS", "STATE", "DynamicEstimatorConfig", "DynamicKalmanEstimator"]
 
@@ -87,14 +87,7 @@ def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Funct
             0.0,
         )
 
-    step = h / cfg.substeps
-    xk = x
-    for _ in range(cfg.substeps):
-        k1 = rhs(xk)
-        k2 = rhs(xk + step / 2 * k1)
-        k3 = rhs(xk + step / 2 * k2)
-        k4 = rhs(xk + step * k3)
-        xk = xk + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = _rk4(rhs, x, h, cfg.substeps)
     transition = ca.Function("dyn_est_transition", [x, p], [xk, ca.jacobian(xk, x)])
     w_n, w_e, _, va = parts(x)
     v_n = w_n + x[3] * ca.cos(x[2])

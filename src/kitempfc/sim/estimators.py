@@ -47,7 +47,7 @@ from ..errors import ConfigurationError
 from ..system.model import dynamics, speed, wind_components, wrap_angle
 from .estimator_config import CHANNELS, FilterUpdate, KalmanEstimatorConfig, model_airspeed
 from .interfaces import Estimate, Measurement
-from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading
+from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading, _rk4
 
 __all__ = ["FilterUpdate", "KalmanEstimator", "KalmanEstimatorConfig", "model_airspeed"]
 
@@ -73,14 +73,7 @@ def _build_functions(cfg: KalmanEstimatorConfig) -> tuple[ca.Function, ca.Functi
         turn = u + xx[4] if n == 5 else u
         return ca.vertcat(dynamics(xx[0:3], turn, s), ca.SX.zeros(n - 3))
 
-    step = h / cfg.substeps
-    xk = x
-    for _ in range(cfg.substeps):
-        k1 = rhs(xk)
-        k2 = rhs(xk + step / 2 * k1)
-        k3 = rhs(xk + step / 2 * k2)
-        k4 = rhs(xk + step * k3)
-        xk = xk + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = _rk4(rhs, x, h, cfg.substeps)
     transition = ca.Function("est_transition", [x, p], [xk, ca.jacobian(xk, x)])
 
     theta, phi, gamma = x[0], x[1], x[2]

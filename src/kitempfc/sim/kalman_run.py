@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import casadi as ca
@@ -47,6 +48,19 @@ def _reading(name: str, value: object, unit: str) -> float:
         return float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be a real number in {unit} (NaN: not measured), got {value!r}") from exc
+
+
+def _rk4(rhs: Callable[[Any], Any], x: Any, h: Any, substeps: int) -> Any:
+    """``substeps`` classical RK4 steps of ``dx/dt = rhs(x)`` over ``h`` [s] (symbolic: the filters' transition)."""
+    step = h / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = rhs(xk)
+        k2 = rhs(xk + step / 2 * k1)
+        k3 = rhs(xk + step / 2 * k2)
+        k4 = rhs(xk + step * k3)
+        xk = xk + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return xk
 
 
 def _finite_or_none(x: NDArray[np.float64]) -> NDArray[np.float64] | None:
