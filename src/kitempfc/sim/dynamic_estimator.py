@@ -27,9 +27,7 @@ and ``docs/estimation.md``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,124 +37,14 @@ from numpy.typing import NDArray
 
 from .. import _validate as v
 from ..errors import ConfigurationError
-from ..ocp.dynamic_steering import GRAVITY, DynamicSteeringModel, air_relative
+from ..ocp.dynamic_steering import GRAVITY, air_relative
 from ..system.model import wind_components, wrap_angle
-from .estimator_config import MAX_DEAD_TIME_SAMPLES, FilterUpdate
-from .estimators import _make_ekf, _reading
+from .dynamic_estimator_config import ROWS, STATE, DynamicEstimatorConfig
+from .estimator_config import FilterUpdate
 from .interfaces import Estimate, Measurement
+from .kalman_run import _finite_or_none, _KalmanRun, _make_ekf, _no_update, _reading, _rk4
 
-__all__ = ["DynamicEstimatorConfig", "DynamicKalmanEstimator"]
-
-#: Names of the filter state.
-STATE = ("theta", "phi", "chi", "u", "delta", "w")
-#: Names of the measurement rows.
-ROWS = ("theta", "phi", "gamma", "kite_speed", "airspeed")
-
-
-def _positive_tuple(name: str, value: Any, size: int, unit: str) -> tuple[float, ...]:
-    arr = v.vector(name, value, size)
-    if not np.all(arr > 0):
-        raise ConfigurationError(f"{name} must be {size} numbers > 0 [{unit}], got {tuple(arr)}")
-    return tuple(float(a) for a in arr)
-
-
-@dataclass(frozen=True)
-class DynamicEstimatorConfig:
-    r"""Configuration of :class:`DynamicKalmanEstimator` (frozen, validated, hashable).
-
-    Parameters
-    ----------
-    model : DynamicSteeringModel
-        The process model (the controller's, normally).
-    glide_ratio : float
-        ``E`` [-] of the speed law (> 0).
-    dt : float
-        Sample time [s] (> 0): the controller's.
-    dead_time : float
-        Dead time [s] of the set steering, a whole multiple ``d dt`` (``0 <= d <= 1000``).
-    tether_length : float
-        Tether length [m] until one is measured (> 0).
-    initial_wind_speed : float
-        Initial effective wind speed [m/s] (>= 0).
-    initial_wind_direction : float
-        Direction [rad] the wind blows towards, until the first anemometer reading.
-    sigma_q : tuple of 3 float
-        Measurement noise of ``(theta, phi, gamma)`` [rad] (> 0).
-    sigma_kite_speed, sigma_airspeed : float
-        Measurement noise of the kite speed and the airspeed [m/s] (> 0).
-    process_densities : tuple of 5 float
-        Spectral densities of the process noise on ``(theta, phi, chi, u, delta)``
-        [rad/sqrt(s), rad/sqrt(s), rad/sqrt(s), m/s/sqrt(s), 1/sqrt(s)] (> 0).
-    process_wind : float
-        Spectral density of the random walk of ``w`` [m/s/sqrt(s)] (> 0).
-    initial_sigmas : tuple of 6 float
-        Initial standard deviations of the state (> 0), for the entries not started from a measurement.
-    direction_time_constant : float
-        Time constant [s] of the low pass of the anemometer's direction (>= 0; 0: the latest), started
-        at ``initial_wind_direction``: one gusty reading at the start does not set the direction.
-    substeps : int
-        RK4 sub-steps per sample (>= 1).
-    q_margin : float
-        Margin [rad] kept from the boundary of Q (> 0).
-    """
-
-    model: DynamicSteeringModel = field(default_factory=DynamicSteeringModel)
-    glide_ratio: float = 4.19
-    dt: float = 0.2
-    dead_time: float = 0.0
-    tether_length: float = 300.0
-    initial_wind_speed: float = 10.0
-    initial_wind_direction: float = 0.0
-    sigma_q: tuple[float, float, float] = (0.005, 0.005, 0.02)
-    sigma_kite_speed: float = 0.5
-    sigma_airspeed: float = 1.0
-    process_densities: tuple[float, float, float, float, float] = (0.002, 0.002, 0.1, 1.5, 0.02)
-    process_wind: float = 0.5
-    initial_sigmas: tuple[float, float, float, float, float, float] = (0.05, 0.05, 0.3, 5.0, 0.1, 3.0)
-    direction_time_constant: float = 5.0
-    substeps: int = 2
-    q_margin: float = 1e-3
-
-    def __post_init__(self) -> None:
-        put = object.__setattr__
-        if not isinstance(self.model, DynamicSteeringModel):
-            raise ConfigurationError(f"model must be a kitempfc DynamicSteeringModel, got {self.model!r}")
-        put(self, "glide_ratio", v.positive("glide_ratio", self.glide_ratio))
-        put(self, "dt", v.positive("estimator dt", self.dt, unit="s"))
-        d = v.samples("estimator dead_time", self.dead_time, self.dt, most=MAX_DEAD_TIME_SAMPLES)
-        put(self, "dead_time", d * self.dt)
-        put(self, "tether_length", v.positive("tether_length", self.tether_length, unit="m"))
-        put(self, "initial_wind_speed", v.nonnegative("initial_wind_speed", self.initial_wind_speed, unit="m/s"))
-        put(self, "initial_wind_direction", v.finite("initial_wind_direction", self.initial_wind_direction, unit="rad"))
-        put(self, "sigma_q", _positive_tuple("sigma_q", self.sigma_q, 3, "rad"))
-        put(self, "sigma_kite_speed", v.positive("sigma_kite_speed", self.sigma_kite_speed, unit="m/s"))
-        put(self, "sigma_airspeed", v.positive("sigma_airspeed", self.sigma_airspeed, unit="m/s"))
-        put(self, "process_densities", _positive_tuple("process_densities", self.process_densities, 5, "per sqrt(s)"))
-        put(self, "process_wind", v.positive("process_wind", self.process_wind, unit="m/s/sqrt(s)"))
-        put(self, "initial_sigmas", _positive_tuple("initial_sigmas", self.initial_sigmas, 6, "state units"))
-        put(
-            self,
-            "direction_time_constant",
-            v.nonnegative("direction_time_constant", self.direction_time_constant, unit="s"),
-        )
-        put(self, "substeps", v.positive_int("substeps", self.substeps))
-        margin = v.positive("q_margin", self.q_margin, unit="rad")
-        if margin >= 0.5:
-            raise ConfigurationError(f"q_margin must be < 0.5 rad, got {self.q_margin!r}")
-        put(self, "q_margin", margin)
-
-    @property
-    def delay_samples(self) -> int:
-        """The dead time in samples."""
-        return v.samples("estimator dead_time", self.dead_time, self.dt)
-
-    def replace(self, **changes: Any) -> DynamicEstimatorConfig:
-        """A copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            allowed = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ConfigurationError(f"DynamicEstimatorConfig has no field(s) {unknown}; fields: {allowed}")
-        return dataclasses.replace(self, **changes)
+__all__ = ["ROWS", "STATE", "DynamicEstimatorConfig", "DynamicKalmanEstimator"]
 
 
 def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Function]:
@@ -199,14 +87,7 @@ def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Funct
             0.0,
         )
 
-    step = h / cfg.substeps
-    xk = x
-    for _ in range(cfg.substeps):
-        k1 = rhs(xk)
-        k2 = rhs(xk + step / 2 * k1)
-        k3 = rhs(xk + step / 2 * k2)
-        k4 = rhs(xk + step * k3)
-        xk = xk + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = _rk4(rhs, x, h, cfg.substeps)
     transition = ca.Function("dyn_est_transition", [x, p], [xk, ca.jacobian(xk, x)])
     w_n, w_e, _, va = parts(x)
     v_n = w_n + x[3] * ca.cos(x[2])
@@ -217,13 +98,16 @@ def _build_functions(cfg: DynamicEstimatorConfig) -> tuple[ca.Function, ca.Funct
 
 
 @dataclass(frozen=True)
-class DynamicKalmanEstimator:
+class DynamicKalmanEstimator(_KalmanRun):
     """Extended Kalman filter of the dynamic steering model's state and the effective wind; an ``Estimator``.
 
     The field is the configuration (compared, hashed); the filter's run state is rebuilt by
     :meth:`reset`. Besides :meth:`estimate`: :attr:`state`, :attr:`covariance`,
-    :attr:`last_update`, :attr:`resets`, :attr:`wind_direction`.
+    :attr:`last_update` (its channels index :data:`ROWS`), :attr:`resets`, :attr:`wind_direction`.
     """
+
+    _steering_name = "delta_set"
+    _snap_first_direction = False
 
     config: DynamicEstimatorConfig = field(default_factory=DynamicEstimatorConfig)
     _transition: ca.Function = field(init=False, repr=False, compare=False)
@@ -243,28 +127,7 @@ class DynamicKalmanEstimator:
     # ------------------------------------------------------------ run state
     def reset(self) -> None:
         """Forget the filter: the next measurement initialises it."""
-        cfg = self.config
-        object.__setattr__(
-            self,
-            "_run",
-            {
-                "kf": None,
-                "t": math.nan,
-                "pending": deque([0.0] * cfg.delay_samples),
-                "dir": np.array([math.cos(cfg.initial_wind_direction), math.sin(cfg.initial_wind_direction)]),
-                "dir_seen": False,
-                "L": cfg.tether_length,
-                "z": 0.0,
-                "resets": 0,
-                "speed_seen": False,
-                "update": FilterUpdate(math.nan, (), np.zeros(0), np.zeros((0, 0)), math.nan),
-            },
-        )
-
-    @property
-    def resets(self) -> int:
-        """Restarts of a diverged filter since :meth:`reset`."""
-        return int(self._run["resets"])
+        self._new_run(speed_seen=False)
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -277,18 +140,6 @@ class DynamicKalmanEstimator:
         """Filter covariance after the latest sample (a copy; NaN before the first)."""
         kf = self._run["kf"]
         return np.full((6, 6), math.nan) if kf is None else np.array(kf.P, dtype=float)
-
-    @property
-    def last_update(self) -> FilterUpdate:
-        """The measurement update of the latest sample (rows index :data:`ROWS`)."""
-        update: FilterUpdate = self._run["update"]
-        return update
-
-    @property
-    def wind_direction(self) -> float:
-        """The low-passed wind direction ``psi`` [rad]."""
-        d = self._run["dir"]
-        return math.atan2(float(d[1]), float(d[0]))
 
     # ------------------------------------------------------------- helpers
     def _params(self, dset: float) -> NDArray[np.float64]:
@@ -303,27 +154,6 @@ class DynamicKalmanEstimator:
         x[4] = min(max(x[4], -1.0), 1.0)
         x[5] = max(x[5], 0.0)
         return x
-
-    def _wind_direction_update(self, wind: NDArray[np.float64]) -> None:
-        run = self._run
-        if wind.shape != (2,) or not np.all(np.isfinite(wind)):
-            return
-        norm = float(np.hypot(wind[0], wind[1]))
-        if norm < 1e-6:
-            return
-        unit = wind / norm
-        tc = self.config.direction_time_constant
-        if tc == 0.0:
-            d = unit
-        else:
-            alpha = self.config.dt / (tc + self.config.dt)
-            d = (1.0 - alpha) * run["dir"] + alpha * unit
-            n = float(np.hypot(d[0], d[1]))
-            d = unit if n < 1e-9 else d / n
-        run["dir"], run["dir_seen"] = d, True
-
-    def _healthy(self, kf: Any) -> bool:
-        return bool(np.all(np.isfinite(kf.x)) and np.all(np.isfinite(kf.P)) and np.all(np.diag(kf.P) >= 0.0))
 
     def _start(self, m: _Reading, previous: NDArray[np.float64] | None) -> Any:
         """A filter started at the measurement (course and kite speed give ``chi``, ``u``), else ``previous``."""
@@ -363,26 +193,12 @@ class DynamicKalmanEstimator:
             If the measurement is malformed, the time since the previous one is not ``dt``, or
             ``command`` is not two finite numbers.
         """
-        cfg, run = self.config, self._run
+        run = self._run
         m = _Reading.of(measurement)
-        dset = 0.0
-        if command is not None:
-            c = np.asarray(command, dtype=float).reshape(-1)
-            if c.size != 2 or not np.all(np.isfinite(c)):
-                raise ConfigurationError(f"command must be two finite numbers (u_tau, delta_set), got {command!r}")
-            dset = float(c[1])
-        acting = dset
-        if cfg.delay_samples:
-            run["pending"].append(dset)
-            acting = run["pending"].popleft()
+        acting = self._acting(command)
         kf: Any = run["kf"]
         if kf is not None:
-            gap = m.t - run["t"]
-            if abs(gap - cfg.dt) > 1e-6 * cfg.dt:
-                raise ConfigurationError(
-                    f"measurements must arrive every dt = {cfg.dt} s (the estimator's sample time), "
-                    f"got {gap!r} s between t = {run['t']!r} and t = {m.t!r}"
-                )
+            self._check_gap(m.t)
             kf.predict(u=self._params(acting))
             kf.x = self._project(np.asarray(kf.x, dtype=float).reshape(-1))
         run["t"] = m.t
@@ -399,7 +215,7 @@ class DynamicKalmanEstimator:
                 run["resets"] += 1
             kf = self._start(m, None if kf is None else _finite_or_none(kf.x))
             run["kf"] = kf
-            run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            run["update"] = _no_update(m.t)
         else:
             self._update(kf, m)
             if not self._healthy(kf):
@@ -433,7 +249,7 @@ class DynamicKalmanEstimator:
         sigmas = (*cfg.sigma_q, cfg.sigma_kite_speed, cfg.sigma_airspeed)
         rows = [i for i, val in enumerate(values) if math.isfinite(val)]
         if not rows:
-            self._run["update"] = FilterUpdate(m.t, (), np.zeros(0), np.zeros((0, 0)), math.nan)
+            self._run["update"] = _no_update(m.t)
             return
         y_all, jac = self._outputs(kf.x, self._params(0.0))
         hx = np.asarray(y_all, dtype=float).reshape(-1)[rows]
@@ -494,8 +310,3 @@ class _Reading:
             kite_speed=_reading("measurement kite_speed", m.kite_speed, "m/s"),
             steering=_reading("measurement steering", m.steering, "-"),
         )
-
-
-def _finite_or_none(x: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    x = np.asarray(x, dtype=float).reshape(-1)
-    return x if np.all(np.isfinite(x)) else None
