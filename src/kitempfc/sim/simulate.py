@@ -358,6 +358,13 @@ class _Log:
                 entry = self.fallback_paths[id(res.path)] = (len(self.fallback_paths), res.path)
             self.fallback_path[k] = entry[0]
 
+    def sample(self, k: int, t: float, res: StepResult, phase_path: Path) -> Path:
+        """Mark step ``k`` (at ``t`` [s]) as a controller sample, keep its events; the path it followed."""
+        self.sampled[k] = True
+        if res.events:
+            self.events.extend((t, ev) for ev in res.events)
+        return phase_path if res.path is None else res.path  # a supervisor may fly a fallback
+
     def result(
         self, setup: _Setup, phases: Sequence[Phase], wall: float, name: str, meta: dict[str, Any] | None
     ) -> SimulationResult:
@@ -452,15 +459,12 @@ def _run_loop(
             res = step(est.q, wind=est.wind, tether_length=est.L, reel_rate=est.z, **extra)
             command = res.u
             t_c = t
-            path = ph.path if res.path is None else res.path  # a supervisor may fly a fallback
-            if res.events:
-                log.events.extend((t, ev) for ev in res.events)
+            path = log.sample(k, t, res, ph.path)
             if on_step is not None:
                 on_step(StepRecord(k, t, meas, est, res))
             tau = res.tau
             # the controller's error is the true one when it was given the true state
             e = res.error if est.q is q else path_error(q, path.reference(tau))
-            log.sampled[k] = True
         else:
             rate = res.tau_rate
             tau = res.tau + (t - t_c) * (float(res.u[0]) if rate is None else rate)
