@@ -308,9 +308,9 @@ def test_signal_during_a_compile_leaves_nothing_behind(tmp_path: Path, sig: int,
     cmd = [sys.executable, "-m", "kitempfc.cli", "run", "nominal", "--duration", "1", "--out", str(out)]
     proc = subprocess.Popen([*cmd, "--no-progress"], env=env, stderr=subprocess.PIPE, text=True)
     try:
-        building = _wait_for(lambda: root.is_dir() and any(n.startswith(".build-") for n in os.listdir(root)), 120)
+        # the state to wait for: a build directory holding its generated source (the compiler then runs)
+        building = _wait_for(lambda: root.is_dir() and any(p.suffix == ".c" for p in root.glob(".build-*/*")), 120)
         assert building, "the compile did not start"
-        assert any(p.suffix == ".c" for p in root.glob(".build-*/*"))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:

@@ -181,6 +181,7 @@ def test_robustness_cells() -> None:
         "dead-time",
         "dead-time-error",
         "turn-gain-error",
+        "turn-gain-memory",
         "glide-ratio-error",
         "kinematic-delay",
         "wind",
@@ -198,6 +199,9 @@ def test_robustness_cells() -> None:
     assert winds == [6.0, 7.0, 8.0, 10.0, 13.0]
     errs = [c.setup.turn_gain_error for c in cl if c.factor == "turn-gain-error"]
     assert errs == [-0.2, 0.2, -0.2, 0.2]
+    memory = [c.setup for c in cl if c.factor == "turn-gain-memory"]
+    assert [s.turn_gain_memory for s in memory] == [0.0] and memory[0].controller is ControllerVariant.DYNAMIC_STEERING
+    assert RealisticSetup().turn_gain_memory == 60.0
     wf = [c for c in cl if c.factor == "direction"]
     assert [c.setup.controller for c in wf] == [ControllerVariant.WIND_FRAME] * 3
     kin = [c for c in cl if c.factor == "kinematic-delay"]

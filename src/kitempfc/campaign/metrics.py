@@ -142,6 +142,7 @@ REALISTIC_KEPT = (
     "command_sign_changes_per_s",
     "command_variation_per_s",
     "command_at_bound_share",
+    "fallback_path_share",
 )
 #: Transient [s] left out of ``rms_distance_t20`` (half the run when that is shorter).
 TRANSIENT = 20.0

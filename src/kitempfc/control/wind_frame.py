@@ -86,14 +86,28 @@ class TurnRateCheck:
 @dataclass(frozen=True)
 class ModelPathCheck:
     """The check of a prediction model (:meth:`~kitempfc.ocp.models.PredictionModel.check_path`) for
-    ``kite`` and ``config``: for the dynamic steering model, the steering within its range."""
+    ``kite`` and ``config``: for the dynamic steering model, the steering within its range.
+
+    ``tether_length`` [m] and ``reel_rate`` [m/s], if given, replace the current ones: the path is
+    then checked in the wind flown at the conditions it was designed for (a winch that shortens the
+    tether in a lull changes the turn rates the path needs, and is itself the answer to the lull).
+    """
 
     model: PredictionModel
     kite: KiteParameters
     config: MPFCConfig
+    tether_length: float | None = None
+    reel_rate: float | None = None
 
     def __call__(self, path: Path, wind: tuple[float, float], reel_rate: float, tether_length: float) -> None:
-        self.model.check_path(path, self.kite, self.config, wind=wind, reel_rate=reel_rate, tether_length=tether_length)
+        self.model.check_path(
+            path,
+            self.kite,
+            self.config,
+            wind=wind,
+            reel_rate=reel_rate if self.reel_rate is None else self.reel_rate,
+            tether_length=tether_length if self.tether_length is None else self.tether_length,
+        )
 
 
 #: Fallback paths: a fixed sequence, or the fallbacks of each nominal path.

@@ -74,6 +74,7 @@ FACTORS = (
     "dead-time",
     "dead-time-error",
     "turn-gain-error",
+    "turn-gain-memory",
     "glide-ratio-error",
     "kinematic-delay",
     "wind",
@@ -109,6 +110,8 @@ def _factor_cells(f: str, base: RealisticSetup, dynamic: bool) -> list[Cell]:
     if f in ("dead-time-error", "turn-gain-error", "glide-ratio-error"):
         name = f.replace("-", "_")
         return [Cell(f, f"{e:+.0%}", base.replace(**{name: e})) for e in (-0.2, 0.2)]
+    if f == "turn-gain-memory":  # the dynamic steering controller without its online turn-gain estimate
+        return [Cell(f, "0 s", base.replace(turn_gain_memory=0.0))] if dynamic else []
     if f == "steered":  # the kinematic kite through the turn-rate law and the steering actuator
         st = base.replace(plant=PlantKind.STEERED_KINEMATIC)
         return [Cell(f, f"{d:g} s", st.replace(dead_time=d)) for d in (0.0, 1.0)]
@@ -274,7 +277,7 @@ def run_rows(spec: CampaignSpec, cell_list: Sequence[Cell], rows: Sequence[dict[
                 row.update(crashed=1, converged=0, error=r["error"], wall=r["wall_time"])
             else:
                 for column, metric in _RUN_METRICS:
-                    x = float(r[f"m_{metric}"])
+                    x = float(r[f"m_{metric}"]) if f"m_{metric}" in r else math.nan  # a store of an older version
                     row[column] = int(x) if column in _COUNTS else 1e3 * x if column.startswith("solve_") else x
                 row.update(refused=0, error="", wall=r["wall_time"])
             out.append(row)

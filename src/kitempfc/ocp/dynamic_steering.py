@@ -54,6 +54,10 @@ __all__ = ["COEFFICIENTS", "GRAVITY", "DynamicSteeringModel", "air_relative", "g
 
 #: Gravitational acceleration g [m/s^2].
 GRAVITY = 9.81
+#: Prior standard deviation of the online turn-gain estimate, as a fraction of the told ``c1``.
+_GAIN_SIGMA = 0.2
+#: Standard deviation [rad] of the heading error of one sample that is not the turn gain's.
+_HEADING_NOISE = 0.01
 #: The bounds and weights that are NLP parameters besides the coefficients.
 _TUNING = ("delta_max", "rate_max", "speed_floor", "speed_floor_weight", "steering_rate_weight")
 #: The model's coefficients, NLP parameters of the OCP (one compiled solver for every value).
@@ -124,6 +128,13 @@ class DynamicSteeringModel(PredictionModel):
     steering_rate_weight : float
         Weight [s] (>= 0) of the squared rate of the set steering ``((delta_k - delta_{k-1}) / dt)^2``
         per second, the first against the last command: smooth commands. Default 0.3 s.
+    turn_gain_adaptation : float
+        Memory [s] (>= 0) of the controller's online estimate of the turn gain ``c1``: at every
+        step the heading the model predicted over the last sample is compared with the one of the
+        estimate, and ``c1`` is updated by recursive least squares on the steering term
+        ``c1 v_a delta dt``, with the exponential forgetting ``exp(-dt / memory)``, bounded to
+        ``c1 / 2 .. 2 c1``; the OCP, the dead-time predictor and the plan use the estimate. 0
+        (default): the told ``c1`` is kept.
 
     The coefficients, the range and the rate bound, the speed floor and the weights are NLP
     parameters: models that differ in their values share one compiled solver (whether the rate
@@ -146,6 +157,7 @@ class DynamicSteeringModel(PredictionModel):
     speed_floor: float = 12.0
     speed_floor_weight: float = 10.0
     steering_rate_weight: float = 0.3
+    turn_gain_adaptation: float = 0.0
 
     def __post_init__(self) -> None:
         def put(name: str, value: float) -> None:
@@ -175,6 +187,7 @@ class DynamicSteeringModel(PredictionModel):
         put("speed_floor", v.nonnegative("speed_floor", self.speed_floor, unit="m/s"))
         put("speed_floor_weight", v.nonnegative("speed_floor_weight", self.speed_floor_weight))
         put("steering_rate_weight", v.nonnegative("steering_rate_weight", self.steering_rate_weight, unit="s"))
+        put("turn_gain_adaptation", v.nonnegative("turn_gain_adaptation", self.turn_gain_adaptation, unit="s"))
 
     @property
     def rate_bounded(self) -> bool:
@@ -405,12 +418,34 @@ class _DynamicTracker(ModelTracker):
 
     def __init__(self, model: DynamicSteeringModel, config: ProblemSettings) -> None:
         self.model = model
+        self.dt = config.dt
+        memory = model.turn_gain_adaptation
+        self.forgetting = math.exp(-config.dt / memory) if memory > 0 else 0.0
         self.reset()
 
     def reset(self) -> None:
         self.delta: float | None = None  # the actual steering predicted for the next step
         self.speed: float | None = None  # the air-relative speed predicted for the next step
         self.last_command = 0.0
+        self.turn_gain = self.model.turn_gain  # the estimate of c1 [rad/m]
+        self._gain_var = (_GAIN_SIGMA * self.turn_gain) ** 2  # its variance
+        self._pending: tuple[float, float] | None = None  # (heading predicted, its sensitivity to c1)
+        self._airflow = math.nan  # W = w_r - z [m/s] of the last state
+
+    def _adapt(self, chi: float) -> None:
+        """Recursive least squares on ``c1``: the heading ``chi`` [rad] against the one predicted."""
+        pending, self._pending = self._pending, None
+        if pending is None or self.forgetting == 0.0:
+            return
+        predicted, s = pending
+        e = math.remainder(chi - predicted, 2.0 * math.pi)
+        if not (math.isfinite(e) and math.isfinite(s)):
+            return
+        var = self._gain_var / self.forgetting
+        k = var * s / (_HEADING_NOISE**2 + s * s * var)
+        c1 = self.model.turn_gain
+        self.turn_gain = min(max(self.turn_gain + k * e, 0.5 * c1), 2.0 * c1)
+        self._gain_var = min((1.0 - k * s) * var, (_GAIN_SIGMA * c1) ** 2)
 
     def _wind_ned(self, inputs: StepInputs) -> tuple[float, float, float]:
         q = inputs.q
@@ -430,18 +465,24 @@ class _DynamicTracker(ModelTracker):
         if math.isfinite(inputs.steering):
             self.delta = inputs.steering
         delta = 0.0 if self.delta is None else self.delta
+        self._adapt(chi)
+        self._airflow = self._wind_ned(inputs)[2]
         return np.array([q[0], q[1], chi, inputs.tau, delta, u])
 
     def parameters(self) -> dict[str, float]:
         out = self.model.parameter_defaults()
         if "steering_prev" in out:
             out["steering_prev"] = self.last_command
+        out["turn_gain"] = self.turn_gain
         return out
 
     def commanded(self, x: FloatArray, command: float, acting: tuple[float, float], advance: Any) -> None:
         self.last_command = command
         out = advance(x, acting)
         delta, u = float(out[4]), float(out[5])
+        if self.forgetting > 0.0:  # the heading predicted for the next step and its sensitivity to c1
+            va = math.hypot(float(x[5]), self._airflow)
+            self._pending = (float(out[2]), va * 0.5 * (float(x[4]) + delta) * self.dt)
         self.delta = delta if math.isfinite(delta) else float(x[4])
         self.speed = u if math.isfinite(u) and u > 0 else float(x[5])
 
@@ -469,11 +510,11 @@ class _DynamicTracker(ModelTracker):
 
     def state_at(self, inputs: StepInputs) -> FloatArray:
         """The augmented state of ``inputs`` without updating the tracker."""
-        saved = (self.delta, self.speed)
+        saved = (self.delta, self.speed, self.turn_gain, self._gain_var, self._pending, self._airflow)
         try:
             return self.state(inputs)
         finally:
-            self.delta, self.speed = saved
+            self.delta, self.speed, self.turn_gain, self._gain_var, self._pending, self._airflow = saved
 
 
 def _chi_of_course(gamma: float, u: float, w_n: float, w_e: float) -> float:

@@ -137,11 +137,13 @@ def controller_config(setup: RealisticSetup) -> MPFCConfig:
 
 def dynamic_model(setup: RealisticSetup) -> DynamicSteeringModel:
     """The dynamic steering model of the V3 point mass (its defaults: a soft speed floor, a cost on the
-    rate of the set steering) with the set-up's actuator range and rate and its turn-gain error."""
+    rate of the set steering) with the set-up's actuator range and rate, its turn-gain error and the
+    memory of the online turn-gain estimate."""
     return DynamicSteeringModel(
         turn_gain=(1.0 + setup.turn_gain_error) * DynamicSteeringModel().turn_gain,
         delta_max=STEERING_LIMIT,
         rate_max=setup.steering_rate_limit,
+        turn_gain_adaptation=setup.turn_gain_memory,
     )
 
 
@@ -196,8 +198,9 @@ def fallback_paths(path: Path) -> tuple[Path, ...]:
 def _supervised(nominal: Path, kite: KiteParameters, cfg: MPFCConfig, solver: SolverOptions) -> WindFrameController:
     """The dynamic steering MPFC inside its path supervisor (ground frame): built on the first of the
     nominal path and its fallbacks its model can fly in the path's wind (the nominal one, unless
-    the turn authority it is told is too small), re-checked in the estimated wind at every step."""
-    check = ModelPathCheck(cfg.model, kite, cfg)
+    the turn authority it is told is too small), re-checked in the estimated wind at every step, at
+    the initial tether length without reeling (the winch answers a lull by reeling in)."""
+    check = ModelPathCheck(cfg.model, kite, cfg, tether_length=kite.tether_length, reel_rate=0.0)
     made: dict[int, tuple[Path, tuple[Path, ...]]] = {}  # id of a nominal path -> (it, its fallbacks), made once
 
     def fallbacks(path: Path) -> tuple[Path, ...]:

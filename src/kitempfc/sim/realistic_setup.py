@@ -190,6 +190,10 @@ class RealisticSetup:
     speed_noise_sigma : float
         Standard deviation [m/s] of the noise on the measured kite speed (the GPS the dynamic steering
         controller's filter reads), ``0 <= sigma <= 5``. Default 0.5.
+    turn_gain_memory : float
+        Memory [s] of the dynamic steering controller's online estimate of its turn gain
+        (:attr:`~kitempfc.ocp.DynamicSteeringModel.turn_gain_adaptation`), ``0 <= memory <= 1000``;
+        0: the told gain is kept. Default 60 s.
     path_size : float
         Size ``a`` [rad] of the lemniscates (``b = 4 a`` wide), ``0.03 <= a <= 0.2``. Default 0.10: with
         the V3's actuator the down-loops of ``a = 0.08`` need the whole steering range at the sides
@@ -221,6 +225,7 @@ class RealisticSetup:
     dead_time_error: float = 0.0
     turn_gain_error: float = 0.0
     glide_ratio_error: float = 0.0
+    turn_gain_memory: float = 60.0
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -254,6 +259,7 @@ class RealisticSetup:
         put(self, "speed_noise_sigma", bounded("speed_noise_sigma", self.speed_noise_sigma, 0.0, 5.0, "m/s"))
         for name in ("dead_time_error", "turn_gain_error", "glide_ratio_error"):
             put(self, name, bounded(name, getattr(self, name), -0.5, 0.5, ""))
+        put(self, "turn_gain_memory", bounded("turn_gain_memory", self.turn_gain_memory, 0.0, 1000.0, "s"))
         put(self, "duration", v.positive("duration", self.duration, unit="s"))
         put(self, "seed", v.seed("seed", self.seed))
         try:
