@@ -239,6 +239,14 @@ class CBackend:
         """Solves handed to the Python SQP and the size of the C workspace."""
         return {"python_sqp_solves": self.n_python, "workspace_bytes": self.workspace_bytes}
 
+    def build_all(self) -> None:
+        """Build the Python SQP the C hands its unconverged solves to, and its IPOPT fallback."""
+        self.python_backend().build_fallback()
+
+    def phase_times(self) -> None:
+        """One phase."""
+        return None
+
     def solve(
         self,
         w0: NDArray[np.float64],

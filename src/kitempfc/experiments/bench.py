@@ -52,14 +52,14 @@ from numpy.typing import NDArray
 from .._build.codegen import BufferedFunction, compile_functions
 from ..analysis.report import ResultsDir
 from ..control.mpfc import MPFController
-from ..embedded.backend import CBackend, CSolverOptions
+from ..embedded.backend import CSolverOptions
 from ..embedded.harness import harness_rows
 from ..errors import ConfigurationError
 from ..ocp import MPFCConfig
 from ..sim.interfaces import StepRecord
 from ..sim.scenarios import get_scenario
 from ..sim.simulate import simulate
-from ..solvers import IpoptOptions, RTIBackend, RTIOptions, SolverOptions, SQPBackend, SQPOptions
+from ..solvers import IpoptOptions, RTIOptions, SolverOptions, SQPBackend, SQPOptions
 from ..system.plants import Plant
 
 __all__ = ["add_arguments", "run"]
@@ -100,11 +100,11 @@ class _Probe:
 
     def __call__(self, record: StepRecord) -> None:
         res = record.result
-        backend = self.controller.backend
-        if isinstance(backend, RTIBackend):
+        phases = self.controller.backend.phase_times()
+        if phases is not None:
             if res.status == "rti":  # a real-time iteration (not a cold start or a re-initialisation)
-                self.feedback.append(backend.feedback_time)
-                self.preparation.append(backend.preparation_time)
+                self.feedback.append(phases[0])
+                self.preparation.append(phases[1])
             else:
                 self.reinit += 1
         if res.plan is not None:
@@ -140,10 +140,7 @@ def _bench_one(
     cfg = cfg.replace(prediction=sc.config.prediction)
     t0 = time.perf_counter()
     ctrl = MPFController(sc.phases[0].path, sc.kite, cfg, solver=solver)
-    if isinstance(ctrl.backend, (SQPBackend, RTIBackend)) and ctrl.backend.options.fallback == "ipopt":
-        ctrl.backend.build_fallback()  # as a real-time user would: no solve pays for the build
-    if isinstance(ctrl.backend, CBackend):
-        ctrl.backend.python_backend().build_fallback()
+    ctrl.backend.build_all()  # as a real-time user would: no solve pays for the builds
     build = time.perf_counter() - t0
     probe = _Probe(ctrl)
     plant = Plant(sc.kite)
@@ -189,7 +186,7 @@ def _bench_one(
         "u_violation_applied": u_applied_viol,
     }
     be = ctrl.backend
-    if isinstance(be, RTIBackend):  # the real-time iteration's two phases, as the probe timed them
+    if be.phase_times() is not None:  # the real-time iteration's two phases, as the probe timed them
         row["feedback"] = _stats(np.asarray(probe.feedback))
         row["preparation"] = _stats(np.asarray(probe.preparation))
         row["rti_reinit_steps"] = probe.reinit

@@ -84,3 +84,13 @@ class Backend(Protocol):
     def statistics(self) -> dict[str, Any]:
         """Counters of the back end since it was built (for benchmarks; empty if it keeps none)."""
         ...
+
+    def build_all(self) -> None:
+        """Build now what a solve would otherwise build on first use (e.g. an IPOPT fallback), as a
+        real-time user does before flight."""
+        ...
+
+    def phase_times(self) -> tuple[float, float] | None:
+        """``(feedback, preparation)`` [s] of the last solve of a back end that solves in two phases
+        (the real-time iteration); ``None`` for one that does not."""
+        ...

@@ -148,6 +148,13 @@ class IpoptBackend:
         """None kept (IPOPT reports per solve)."""
         return {}
 
+    def build_all(self) -> None:
+        """Nothing to build beyond the constructor's."""
+
+    def phase_times(self) -> None:
+        """One phase."""
+        return None
+
     def solve(
         self,
         w0: NDArray[np.float64],

@@ -132,6 +132,15 @@ class SQPBackend:
             "compile": self.compile_report.mode,
         }
 
+    def build_all(self) -> None:
+        """Build the IPOPT fallback now if the options use it (:meth:`build_fallback`)."""
+        if self.options.fallback == "ipopt":
+            self.build_fallback()
+
+    def phase_times(self) -> None:
+        """One phase."""
+        return None
+
     def build_fallback(self) -> IpoptBackend:
         """Build the IPOPT fallback now (it is otherwise built at its first use, inside a solve).
 

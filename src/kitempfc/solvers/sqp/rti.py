@@ -148,6 +148,15 @@ class RTIBackend:
         """Build the IPOPT fallback of the converged SQP used at cold starts and path switches now."""
         self._init.build_fallback()
 
+    def build_all(self) -> None:
+        """Build the IPOPT fallback now if the options use it."""
+        if self.options.fallback == "ipopt":
+            self.build_fallback()
+
+    def phase_times(self) -> tuple[float, float]:
+        """The last call's :attr:`feedback_time` and :attr:`preparation_time` [s]."""
+        return (self.feedback_time, self.preparation_time)
+
     def solve(
         self,
         w0: NDArray[np.float64],
