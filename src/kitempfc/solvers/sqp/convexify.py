@@ -65,13 +65,18 @@ class Convexifier:
         A = ws.A[active]
         b = np.where(lam_active > 0, ws.ubA[active], ws.lbA[active])
         scale = max(1.0, float(np.max(np.abs(np.diag(H)))))
-        rho0 = 10.0 * scale / max(float(np.max(np.sum(A * A, axis=1))), 1e-12)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged iterate: no weight, the eigenvalue floor
+            rows = np.sum(A * A, axis=1)
+            AtA = A.T @ A
+        if not (np.all(np.isfinite(rows)) and np.all(np.isfinite(AtA))):
+            return False
+        rho0 = 10.0 * scale / max(float(np.max(rows)), 1e-12)
         H0 = H.copy()
-        AtA = A.T @ A
         for k in range(max(self._rho_k - 1, 0), 6):
             rho = rho0 * 100.0**k
-            Ht = H0 + rho * AtA
-            if not is_positive_definite(Ht):
+            with np.errstate(over="ignore", invalid="ignore"):
+                Ht = H0 + rho * AtA
+            if not (np.all(np.isfinite(Ht)) and is_positive_definite(Ht)):
                 continue
             self._rho_k = k
             H[:] = Ht
