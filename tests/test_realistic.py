@@ -28,6 +28,7 @@ from kitempfc.sim.realistic import (
     u_gamma_bound,
 )
 from kitempfc.sim.scenarios import EXTENSION_SCENARIOS, get_scenario
+from kitempfc.sim.winch import WindAdaptiveWinch
 from kitempfc.system.plants import InputKind
 from kitempfc.system.pointmass import PointMassKitePlant
 from kitempfc.system.windfield import MannTurbulence
@@ -248,3 +249,17 @@ def test_robustness_quick_writes_its_table(tmp_path: object) -> None:
     before = (FsPath(out) / "robustness_runs.csv").read_text()
     assert main([*argv, "--resume", "--no-progress"]) == 0  # nothing left to fly: the tables again
     assert (FsPath(out) / "robustness_runs.csv").read_text() == before
+
+
+def test_the_winch_numbers_are_fields_of_the_set_up() -> None:
+    loop = build_loop(RealisticSetup(winch_low_wind=6.0, winch_full_wind=9.0, winch_reel_in=0.5, duration=10.0))
+    winch = loop.winch
+    assert isinstance(winch, WindAdaptiveWinch)
+    assert (winch.low, winch.full, winch.reel_in) == (6.0, 9.0, 0.5)
+    assert winch.min_tether_length == 150.0
+    with pytest.raises(ConfigurationError, match="winch_full_wind must be > winch_low_wind = 8"):
+        RealisticSetup(winch_low_wind=8.0, winch_full_wind=8.0)
+    with pytest.raises(ConfigurationError, match=r"winch_reel_in must be in \[0, 1.5\] m/s"):
+        RealisticSetup(winch_reel_in=2.0)
+    with pytest.raises(ConfigurationError, match="winch_min_tether_length"):
+        RealisticSetup(winch_min_tether_length=10.0)

@@ -70,10 +70,6 @@ from .realistic_setup import (
     STEERING_LIMIT,
     TAU_SPEED_BOUND,
     U_GAMMA_MAX,
-    WINCH_FULL,
-    WINCH_LOW,
-    WINCH_MIN_TETHER,
-    WINCH_REEL_IN,
     ControllerVariant,
     Loops,
     PlantKind,
@@ -333,7 +329,10 @@ def _winch(setup: RealisticSetup) -> Winch:
     keep the schedule."""
     if setup.controller is ControllerVariant.DYNAMIC_STEERING:
         return WindAdaptiveWinch(
-            low=WINCH_LOW, full=WINCH_FULL, reel_in=WINCH_REEL_IN, min_tether_length=WINCH_MIN_TETHER
+            low=setup.winch_low_wind,
+            full=setup.winch_full_wind,
+            reel_in=setup.winch_reel_in,
+            min_tether_length=setup.winch_min_tether_length,
         )
     return ScheduledWinch()
 

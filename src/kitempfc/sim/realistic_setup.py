@@ -190,6 +190,15 @@ class RealisticSetup:
     speed_noise_sigma : float
         Standard deviation [m/s] of the noise on the measured kite speed (the GPS the dynamic steering
         controller's filter reads), ``0 <= sigma <= 5``. Default 0.5.
+    winch_low_wind, winch_full_wind : float
+        Estimated wind speeds [m/s] between which the dynamic steering set-up's winch goes from
+        standing still to the scheduled reel-out speed (:class:`~kitempfc.sim.winch.WindAdaptiveWinch`),
+        ``0 <= low < full <= 25``. Defaults 7.5 and 10.
+    winch_reel_in : float
+        Largest reel-in speed [m/s] of that winch below ``winch_low_wind`` (the kite stays powered up
+        to :data:`DEPOWER_REEL_RATE`), ``0 <= speed <= 1.5``. Default 1.
+    winch_min_tether_length : float
+        Tether length [m] that winch does not reel in below, ``50 <= L <= 1000``. Default 150.
     turn_gain_memory : float
         Memory [s] of the dynamic steering controller's online estimate of its turn gain
         (:attr:`~kitempfc.ocp.DynamicSteeringModel.turn_gain_adaptation`), ``0 <= memory <= 1000``;
@@ -226,6 +235,10 @@ class RealisticSetup:
     turn_gain_error: float = 0.0
     glide_ratio_error: float = 0.0
     turn_gain_memory: float = 60.0
+    winch_low_wind: float = WINCH_LOW
+    winch_full_wind: float = WINCH_FULL
+    winch_reel_in: float = WINCH_REEL_IN
+    winch_min_tether_length: float = WINCH_MIN_TETHER
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -260,6 +273,20 @@ class RealisticSetup:
         for name in ("dead_time_error", "turn_gain_error", "glide_ratio_error"):
             put(self, name, bounded(name, getattr(self, name), -0.5, 0.5, ""))
         put(self, "turn_gain_memory", bounded("turn_gain_memory", self.turn_gain_memory, 0.0, 1000.0, "s"))
+        low = bounded("winch_low_wind", self.winch_low_wind, 0.0, 25.0, "m/s")
+        full = bounded("winch_full_wind", self.winch_full_wind, 0.0, 25.0, "m/s")
+        if not low < full:
+            raise ConfigurationError(
+                f"winch_full_wind must be > winch_low_wind = {low:g} m/s, got {self.winch_full_wind!r}"
+            )
+        put(self, "winch_low_wind", low)
+        put(self, "winch_full_wind", full)
+        put(self, "winch_reel_in", bounded("winch_reel_in", self.winch_reel_in, 0.0, DEPOWER_REEL_RATE, "m/s"))
+        put(
+            self,
+            "winch_min_tether_length",
+            bounded("winch_min_tether_length", self.winch_min_tether_length, 50.0, 1000.0, "m"),
+        )
         put(self, "duration", v.positive("duration", self.duration, unit="s"))
         put(self, "seed", v.seed("seed", self.seed))
         try:
