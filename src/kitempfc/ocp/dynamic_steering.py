@@ -45,19 +45,15 @@ from .. import _validate as v
 from ..errors import ConfigurationError, PathAssumptionError
 from ..system.model import KiteParameters, wind_components
 from ..system.plants import InputKind
-from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, ProblemSettings, StepInputs
+from .air_relative import GRAVITY, air_relative, ground_course
+from .dynamic_tracker import DynamicTracker
+from .models import FloatArray, ModelTracker, ParameterView, PredictionModel, ProblemSettings
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..system.paths import Path
 
 __all__ = ["COEFFICIENTS", "GRAVITY", "DynamicSteeringModel", "air_relative", "ground_course"]
 
-#: Gravitational acceleration g [m/s^2].
-GRAVITY = 9.81
-#: Prior standard deviation of the online turn-gain estimate, as a fraction of the told ``c1``.
-_GAIN_SIGMA = 0.2
-#: Standard deviation [rad] of the heading error of one sample that is not the turn gain's.
-_HEADING_NOISE = 0.01
 #: The bounds and weights that are NLP parameters besides the coefficients.
 _TUNING = ("delta_max", "rate_max", "speed_floor", "speed_floor_weight", "steering_rate_weight")
 #: The model's coefficients, NLP parameters of the OCP (one compiled solver for every value).
@@ -70,24 +66,6 @@ COEFFICIENTS = (
     "gravity_speed_gain",
     "turn_drag",
 )
-
-
-def air_relative(q: Any, kite_speed: float, wind_ned: tuple[float, float]) -> tuple[float, float]:
-    """``(chi [rad], u [m/s])`` of a kite at ``q = (theta, phi, gamma)`` flying at ``kite_speed`` [m/s]
-    in the tangential wind ``wind_ned = (w_N, w_E)`` [m/s]."""
-    gamma = float(q[2])
-    a_n = kite_speed * math.cos(gamma) - wind_ned[0]
-    a_e = kite_speed * math.sin(gamma) - wind_ned[1]
-    return math.atan2(a_e, a_n), math.hypot(a_n, a_e)
-
-
-def ground_course(chi: Any, u: Any, w_n: Any, w_e: Any) -> tuple[Any, Any]:
-    """``(gamma [rad], v_k [m/s])``: the course and speed over the ground of the air-relative ``(chi, u)``."""
-    sym = any(isinstance(a, (ca.SX, ca.MX, ca.DM)) for a in (chi, u, w_n, w_e))
-    xp: Any = ca if sym else math
-    v_n = w_n + u * xp.cos(chi)
-    v_e = w_e + u * xp.sin(chi)
-    return xp.atan2(v_e, v_n), xp.sqrt(v_n * v_n + v_e * v_e)
 
 
 @dataclass(frozen=True)
@@ -410,116 +388,4 @@ class DynamicSteeringModel(PredictionModel):
             )
 
     def tracker(self, config: ProblemSettings) -> ModelTracker:
-        return _DynamicTracker(self, config)
-
-
-class _DynamicTracker(ModelTracker):
-    """The air-relative state of the estimate, the actual steering and speed between steps, the last command."""
-
-    def __init__(self, model: DynamicSteeringModel, config: ProblemSettings) -> None:
-        self.model = model
-        self.dt = config.dt
-        memory = model.turn_gain_adaptation
-        self.forgetting = math.exp(-config.dt / memory) if memory > 0 else 0.0
-        self.reset()
-
-    def reset(self) -> None:
-        self.delta: float | None = None  # the actual steering predicted for the next step
-        self.speed: float | None = None  # the air-relative speed predicted for the next step
-        self.last_command = 0.0
-        self.turn_gain = self.model.turn_gain  # the estimate of c1 [rad/m]
-        self._gain_var = (_GAIN_SIGMA * self.turn_gain) ** 2  # its variance
-        self._pending: tuple[float, float] | None = None  # (heading predicted, its sensitivity to c1)
-        self._airflow = math.nan  # W = w_r - z [m/s] of the last state
-
-    def _adapt(self, chi: float) -> None:
-        """Recursive least squares on ``c1``: the heading ``chi`` [rad] against the one predicted."""
-        pending, self._pending = self._pending, None
-        if pending is None or self.forgetting == 0.0:
-            return
-        predicted, s = pending
-        e = math.remainder(chi - predicted, 2.0 * math.pi)
-        if not (math.isfinite(e) and math.isfinite(s)):
-            return
-        var = self._gain_var / self.forgetting
-        k = var * s / (_HEADING_NOISE**2 + s * s * var)
-        c1 = self.model.turn_gain
-        self.turn_gain = min(max(self.turn_gain + k * e, 0.5 * c1), 2.0 * c1)
-        self._gain_var = min((1.0 - k * s) * var, (_GAIN_SIGMA * c1) ** 2)
-
-    def _wind_ned(self, inputs: StepInputs) -> tuple[float, float, float]:
-        q = inputs.q
-        w_n, w_e, w_r = wind_components(float(q[0]), float(q[1]), (float(inputs.wind[0]), float(inputs.wind[1])))
-        return float(w_n), float(w_e), float(w_r) - inputs.reel_rate
-
-    def state(self, inputs: StepInputs) -> FloatArray:
-        q = inputs.q
-        w_n, w_e, _ = self._wind_ned(inputs)
-        if math.isfinite(inputs.kite_speed):
-            chi, u = air_relative(q, inputs.kite_speed, (w_n, w_e))
-        elif self.speed is not None:  # no measured speed: the one predicted at the last step
-            u = self.speed
-            chi = _chi_of_course(float(q[2]), u, w_n, w_e)
-        else:  # nor a prediction: the paper's speed at the estimate
-            chi, u = air_relative(q, max(inputs.speed * inputs.tether_length, 1.0), (w_n, w_e))
-        if math.isfinite(inputs.steering):
-            self.delta = inputs.steering
-        delta = 0.0 if self.delta is None else self.delta
-        self._adapt(chi)
-        self._airflow = self._wind_ned(inputs)[2]
-        return np.array([q[0], q[1], chi, inputs.tau, delta, u])
-
-    def parameters(self) -> dict[str, float]:
-        out = self.model.parameter_defaults()
-        if "steering_prev" in out:
-            out["steering_prev"] = self.last_command
-        out["turn_gain"] = self.turn_gain
-        return out
-
-    def commanded(self, x: FloatArray, command: float, acting: tuple[float, float], advance: Any) -> None:
-        self.last_command = command
-        out = advance(x, acting)
-        delta, u = float(out[4]), float(out[5])
-        if self.forgetting > 0.0:  # the heading predicted for the next step and its sensitivity to c1
-            va = math.hypot(float(x[5]), self._airflow)
-            self._pending = (float(out[2]), va * 0.5 * (float(x[4]) + delta) * self.dt)
-        self.delta = delta if math.isfinite(delta) else float(x[4])
-        self.speed = u if math.isfinite(u) and u > 0 else float(x[5])
-
-    def angular_speed(self, x: FloatArray, inputs: StepInputs) -> float | None:
-        w_n, w_e, _ = wind_components(float(x[0]), float(x[1]), (float(inputs.wind[0]), float(inputs.wind[1])))
-        _, vk = ground_course(float(x[2]), float(x[5]), float(w_n), float(w_e))
-        return vk / inputs.tether_length
-
-    def straight(self, inputs: StepInputs) -> float:
-        return self.from_heading_rate(0.0, inputs)
-
-    def from_heading_rate(self, u_gamma: float, inputs: StepInputs) -> float:
-        """The steering of the air-relative turn rate ``u_gamma`` at the step's state (clipped)."""
-        m = self.model
-        x = self.state_at(inputs)
-        _, _, W = self._wind_ned(inputs)
-        va = math.hypot(float(x[5]), W)
-        if not va > 0:
-            return 0.0
-        rest = m.turn_offset * va + m.gravity_gain * GRAVITY * math.cos(x[0]) * math.sin(x[2]) / max(x[5], m.min_speed)
-        delta = (u_gamma - rest) / (m.turn_gain * va)
-        if not math.isfinite(delta):
-            return 0.0
-        return min(max(delta, -m.delta_max), m.delta_max)
-
-    def state_at(self, inputs: StepInputs) -> FloatArray:
-        """The augmented state of ``inputs`` without updating the tracker."""
-        saved = (self.delta, self.speed, self.turn_gain, self._gain_var, self._pending, self._airflow)
-        try:
-            return self.state(inputs)
-        finally:
-            self.delta, self.speed, self.turn_gain, self._gain_var, self._pending, self._airflow = saved
-
-
-def _chi_of_course(gamma: float, u: float, w_n: float, w_e: float) -> float:
-    """The air-relative heading whose ground course is ``gamma`` at the air-relative speed ``u`` [m/s]."""
-    # v_t = w_t + u e_chi must point along gamma: the component of w_t across gamma is cancelled by u
-    cross = -w_n * math.sin(gamma) + w_e * math.cos(gamma)
-    ratio = max(-1.0, min(1.0, -cross / max(u, 1e-9)))
-    return gamma + math.asin(ratio)
+        return DynamicTracker(self, config)
