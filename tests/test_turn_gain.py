@@ -45,7 +45,7 @@ def test_the_memory_is_checked_and_zero_keeps_the_told_gain():
 def test_a_gain_told_20_percent_off_is_estimated_near_the_truth(error, low, high):
     # the truth is 1 / (1 + error) of the told gain: 0.83 and 1.25; the point mass's best gain of the
     # model's class is about 0.97 of the identified one, so the bands are about +-10 % around it
-    setup = RealisticSetup(turn_gain_error=error, duration=40.0)
+    setup = RealisticSetup(turn_gain_error=error, duration=25.0)
     told = (1.0 + error) * DynamicSteeringModel().turn_gain
     gain, run = _fly(setup)
     assert low <= gain / told <= high
