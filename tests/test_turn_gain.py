@@ -7,27 +7,13 @@ import pytest
 import kitempfc as k
 from kitempfc.errors import ConfigurationError
 from kitempfc.ocp import DynamicSteeringModel
-from kitempfc.sim.realistic import RealisticSetup, build_loop
+from kitempfc.sim.realistic import RealisticSetup, build_loop, fly
 
 
 def _fly(setup: RealisticSetup) -> tuple[float, k.SimulationResult]:
     """The run of ``setup`` and the controller's turn-gain estimate at its end [rad/m]."""
     loop = build_loop(setup)
-    run = k.simulate(
-        loop.controller,
-        np.asarray(loop.q0),
-        loop.phases,
-        wind=loop.wind,
-        plant=loop.plant,
-        tether_length=setup.tether_length,
-        duration=setup.duration,
-        sensor=loop.sensor,
-        estimator=loop.estimator,
-        actuator=loop.actuator,
-        dt=loop.sim_dt,
-        tau0=loop.tau0,
-        winch=loop.winch,
-    )
+    run = fly(loop)
     return loop.controller.controller.model_parameters["turn_gain"], run
 
 

@@ -100,7 +100,7 @@ class DynamicTracker(ModelTracker):
 
     def state(self, inputs: StepInputs) -> FloatArray:
         q = inputs.q
-        w_n, w_e, _ = self._wind_ned(inputs)
+        w_n, w_e, airflow = self._wind_ned(inputs)
         if math.isfinite(inputs.kite_speed):
             chi, u = air_relative(q, inputs.kite_speed, (w_n, w_e))
         elif self.speed is not None:  # no measured speed: the one predicted at the last step
@@ -112,7 +112,7 @@ class DynamicTracker(ModelTracker):
             self.delta = inputs.steering
         delta = 0.0 if self.delta is None else self.delta
         self._adapt(chi)
-        self._airflow = self._wind_ned(inputs)[2]
+        self._airflow = airflow
         return np.array([q[0], q[1], chi, inputs.tau, delta, u])
 
     def parameters(self) -> dict[str, float]:

@@ -23,6 +23,7 @@ assumes, the filter's tuning) and the measured results: ``docs/robustness.md``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -99,6 +100,7 @@ __all__ = [
     "build_loop",
     "controller_config",
     "evaluated",
+    "fly",
     "in_wind_frame",
     "phases_of",
     "run_setup",
@@ -197,14 +199,7 @@ def _supervised(nominal: Path, kite: KiteParameters, cfg: MPFCConfig, solver: So
     the turn authority it is told is too small), re-checked in the estimated wind at every step, at
     the initial tether length without reeling (the winch answers a lull by reeling in)."""
     check = ModelPathCheck(cfg.model, kite, cfg, tether_length=kite.tether_length, reel_rate=0.0)
-    made: dict[int, tuple[Path, tuple[Path, ...]]] = {}  # id of a nominal path -> (it, its fallbacks), made once
-
-    def fallbacks(path: Path) -> tuple[Path, ...]:
-        entry = made.get(id(path))
-        if entry is None:
-            entry = made[id(path)] = (path, fallback_paths(path))
-        return entry[1]
-
+    fallbacks = functools.cache(fallback_paths)  # the same fallback objects for the start and the wrapper
     first = None
     for candidate in (nominal, *fallbacks(nominal)):
         try:
@@ -421,7 +416,15 @@ def run_setup(
     name: str = "realistic",
 ) -> SimulationResult:
     """Fly ``setup`` (:func:`build_loop`, :func:`~kitempfc.sim.simulate.simulate`); ``meta['setup']`` is the set-up."""
-    loop = build_loop(setup, config=config, solver=solver)
+    return fly(build_loop(setup, config=config, solver=solver), progress=progress, name=name)
+
+
+def fly(
+    loop: RealisticLoop, *, progress: Callable[[int, int], None] | None = None, name: str = "realistic"
+) -> SimulationResult:
+    """Fly the built ``loop`` (:func:`~kitempfc.sim.simulate.simulate`); its controller keeps its state
+    afterwards (e.g. the online turn-gain estimate); ``meta['setup']`` is the set-up."""
+    setup = loop.setup
     return simulate(
         loop.controller,
         np.asarray(loop.q0),
